@@ -1,0 +1,1 @@
+"""Simulators: the paper's plant and scenarios, a longitudinal vehicle, attackers, baselines."""
