@@ -32,6 +32,7 @@ from enum import Enum
 
 import numpy as np
 import numpy.typing as npt
+from scipy.linalg import lapack
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -74,10 +75,6 @@ class InverseModelFit:
     condition: float
 
 
-def _regressors(x: FloatArray) -> FloatArray:
-    return np.column_stack((x[1:], x[:-1], np.ones(x.size - 1)))
-
-
 def fit_inverse_model(
     x: npt.ArrayLike,
     u: npt.ArrayLike,
@@ -88,7 +85,8 @@ def fit_inverse_model(
 
     Directions the data cannot determine (singular values below ``rcond`` times the largest,
     after scaling every column to unit norm) keep ``theta_prior`` (zero if none): the result
-    is the fit closest to the prior among the least-squares fits.
+    is the least-squares fit closest to the prior, distances measured in the column-scaled
+    coordinates.
     """
     x_arr = np.asarray(x, dtype=np.float64)
     u_arr = np.asarray(u, dtype=np.float64)
@@ -97,19 +95,28 @@ def fit_inverse_model(
             f"x, u: need x of length p+1 and u of length p, got {x_arr.shape} and {u_arr.shape}"
         )
     prior = np.zeros(N_PARAMS) if theta_prior is None else np.asarray(theta_prior, dtype=np.float64)
+    if prior.shape != (N_PARAMS,):
+        raise ValueError(f"theta_prior: expected {N_PARAMS} values, got shape {prior.shape}")
     if u_arr.size == 0:
         return InverseModelFit(theta=prior.copy(), rank=0, condition=math.inf)
-    phi = _regressors(x_arr)
-    scale = np.linalg.norm(phi, axis=0)
-    scale[scale == 0.0] = 1.0
-    phi_s = phi / scale
-    left, sv, right_t = np.linalg.svd(phi_s, full_matrices=False)
-    keep = sv > rcond * sv[0] if sv[0] > 0.0 else np.zeros_like(sv, dtype=bool)
-    rank = int(keep.sum())
-    residual = u_arr - phi @ prior
-    coeff = (left[:, keep].T @ residual) / sv[keep]
-    delta_scaled = right_t[keep].T @ coeff
-    theta = prior + delta_scaled / scale
+    return _fit(x_arr, u_arr, prior, rcond)
+
+
+def _fit(x: FloatArray, u: FloatArray, prior: FloatArray, rcond: float) -> InverseModelFit:
+    """:func:`fit_inverse_model` on checked arrays (the controller's hot path)."""
+    phi = np.empty((u.size, N_PARAMS))
+    phi[:, 0] = x[1:]
+    phi[:, 1] = x[:-1]
+    phi[:, 2] = 1.0
+    # Unit-norm columns; an all-zero column stays zero and is dropped by the cut-off below.
+    scale = np.maximum(np.sqrt(np.einsum("ij,ij->j", phi, phi)), np.finfo(np.float64).tiny)
+    # LAPACK's gesdd directly: numpy's svd wrapper costs more than the 19×3 factorisation.
+    left, sv, right_t, info = lapack.dgesdd(phi / scale, full_matrices=0)
+    if info != 0:
+        return InverseModelFit(theta=prior.copy(), rank=0, condition=math.inf)
+    rank = int(np.count_nonzero(sv > rcond * sv[0])) if sv[0] > 0.0 else 0
+    coeff = (left[:, :rank].T @ (u - phi @ prior)) / sv[:rank]
+    theta = prior + (right_t[:rank].T @ coeff) / scale
     condition = float(sv[0] / sv[-1]) if rank == N_PARAMS else math.inf
     return InverseModelFit(theta=theta, rank=rank, condition=condition)
 
@@ -271,6 +278,10 @@ class ParameterInvariantController:
         return output
 
     def _reference(self, setpoint: float | npt.ArrayLike) -> FloatArray:
+        if isinstance(setpoint, int | float):
+            if not math.isfinite(setpoint):
+                raise ValueError(f"setpoint: must be finite, got {setpoint}")
+            return np.full(self.horizon + 1, float(setpoint))
         ref = np.asarray(setpoint, dtype=np.float64)
         if ref.ndim == 0:
             ref = np.full(self.horizon + 1, float(ref))
@@ -279,7 +290,7 @@ class ParameterInvariantController:
                 f"setpoint: a planned reference needs horizon + 1 = {self.horizon + 1} values, "
                 f"got shape {ref.shape}"
             )
-        if not np.all(np.isfinite(ref)):
+        if not np.isfinite(ref).all():
             raise ValueError("setpoint: must be finite")
         return ref
 
@@ -287,13 +298,12 @@ class ParameterInvariantController:
         self, estimate: float, alpha: float, reference: FloatArray, last_applied: float
     ) -> float:
         if self.rows >= self.min_rows:
-            fit = fit_inverse_model(
-                np.fromiter(self._x, float), np.fromiter(self._u, float), self._theta, self.rcond
-            )
+            prior = self._theta if self._theta is not None else np.zeros(N_PARAMS)
+            fit = _fit(np.fromiter(self._x, float), np.fromiter(self._u, float), prior, self.rcond)
             self.last_fit = fit
-            if np.all(np.isfinite(fit.theta)) and (fit.rank == N_PARAMS or self._theta is not None):
+            if np.isfinite(fit.theta).all() and (fit.rank == N_PARAMS or self._theta is not None):
                 plan = plan_inputs(fit.theta, desired_trajectory(estimate, alpha, reference))
-                if np.all(np.isfinite(plan)):
+                if np.isfinite(plan).all():
                     self._theta = fit.theta
                     self._excite_center = None
                     self.last_plan = plan

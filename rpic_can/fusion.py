@@ -138,7 +138,7 @@ def _as_vector(name: str, value: npt.ArrayLike) -> FloatArray:
         raise ValueError(f"{name}: expected a 1-D array, got shape {arr.shape}")
     if arr.size == 0:
         raise ValueError(f"{name}: expected at least one sensor, got an empty array")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         bad = np.flatnonzero(~np.isfinite(arr)).tolist()
         raise ValueError(f"{name}: must be finite, got NaN/inf at index {bad}")
     return arr
@@ -202,8 +202,6 @@ def fuse(
     n = y_arr.size
     if c_arr.size != n:
         raise ValueError(f"c: length {c_arr.size} does not match y's length {n}")
-    if not np.any(c_arr != 0.0):
-        raise ValueError("c: all gains are zero, the measurements carry no information")
     limit = _max_corrupted(n)
     if max_corrupted is None:
         m = limit
@@ -221,18 +219,30 @@ def fuse(
         raise ValueError(f"significance: must be in (0, 1), got {significance}")
 
     b, dof, denom = _subset_tables(n, m)
-    sums = b @ np.column_stack((y_arr * y_arr, c_arr * y_arr, c_arr * c_arr))
+    terms = np.empty((n, 3))
+    np.multiply(y_arr, y_arr, out=terms[:, 0])
+    np.multiply(c_arr, y_arr, out=terms[:, 1])
+    np.multiply(c_arr, c_arr, out=terms[:, 2])
+    sums = b @ terms
     sum_y2, sum_cy, info = sums[:, 0], sums[:, 1], sums[:, 2]
-    usable = info > 0.0
-    safe_info = np.where(usable, info, 1.0)
+    if info[0] <= 0.0:  # row 0 is the full set
+        raise ValueError("c: all gains are zero, the measurements carry no information")
     # Rounding can push a statistic a hair below zero; it is a squared norm.
-    stat = np.maximum(sum_y2 - sum_cy * sum_cy / safe_info, 0.0)
-    score = np.where(usable, (stat - dof) ** 2 / denom, np.inf)
+    if info.min() > 0.0:
+        usable = None
+        stat = np.maximum(sum_y2 - sum_cy * sum_cy / info, 0.0)
+        score = (stat - dof) ** 2 / denom
+    else:  # some candidate holds only zero-gain sensors: it cannot estimate anything
+        usable = info > 0.0
+        stat = np.maximum(sum_y2 - sum_cy * sum_cy / np.where(usable, info, 1.0), 0.0)
+        score = np.where(usable, (stat - dof) ** 2 / denom, np.inf)
 
     best = int(np.argmin(score))
     if policy == "chi2":
-        passing = usable & (stat <= _chi2_thresholds(n, m, float(significance)))
-        if np.any(passing):
+        passing = stat <= _chi2_thresholds(n, m, float(significance))
+        if usable is not None:
+            passing &= usable
+        if passing.any():
             largest = dof[passing].max()
             eligible = passing & (dof == largest)
             best = int(np.argmin(np.where(eligible, score, np.inf)))

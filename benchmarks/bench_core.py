@@ -1,0 +1,124 @@
+"""Numeric-core benchmark: fusion, controller step, and one full tick of the core.
+
+Prints, for this machine:
+- ``fuse`` µs per call at N = 5, 8, 12, 16 and the ratio against a plain Python loop over
+  the same candidate subsets (target: ≥ 20× at N = 12);
+- ``ParameterInvariantController.step`` µs per call at window 20 / horizon 10;
+- fusion + α design + control at N = 5 as a share of a 10 ms tick (target: p99 < 2.5 %).
+
+Ratios are measured in one run, interleaved, so machine noise affects both sides alike.
+Run: ``.venv/bin/python benchmarks/bench_core.py``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from rpic_can.control import ParameterInvariantController
+from rpic_can.design import design_alpha
+from rpic_can.fusion import candidate_subsets, fuse, max_corrupted
+
+
+def fuse_loop(y: np.ndarray, c: np.ndarray) -> tuple[float, np.ndarray]:
+    """Proposition 1 written as the obvious loop over subsets (the baseline)."""
+    n = y.size
+    subsets = candidate_subsets(n, max_corrupted(n))
+    best_score, best_mask = np.inf, subsets[0]
+    for mask in subsets:
+        ys, cs = y[mask], c[mask]
+        info = float(cs @ cs)
+        stat = float(ys @ ys - (cs @ ys) ** 2 / info)
+        dof = int(mask.sum()) - 1
+        score = (stat - dof) ** 2 / (2 * dof) if dof else 0.0
+        if score < best_score:
+            best_score, best_mask = score, mask
+    cs, ys = c[best_mask], y[best_mask]
+    return float(cs @ ys / (cs @ cs)), best_mask
+
+
+def time_per_call_us(fn: Callable[[], object], min_time_s: float = 0.2) -> float:
+    fn()
+    calls, start = 0, time.perf_counter()
+    while (elapsed := time.perf_counter() - start) < min_time_s:
+        fn()
+        calls += 1
+    return 1e6 * elapsed / calls
+
+
+def bench_fusion() -> None:
+    print("fuse (paper policy) per call, vectorised vs plain loop over subsets")
+    print(f"{'N':>3} {'subsets':>8} {'vectorised µs':>14} {'loop µs':>10} {'ratio':>7}")
+    rng = np.random.default_rng(0)
+    for n in (5, 8, 12, 16):
+        c = rng.uniform(1, 10, n)
+        y = c * 12.0 + rng.standard_normal(n)
+        fuse(y, c)  # builds the cached subset matrix
+        ratios, vec_us, loop_us = [], [], []
+        for _ in range(3):  # interleave A and B
+            a = time_per_call_us(lambda y=y, c=c: fuse(y, c))
+            b = time_per_call_us(lambda y=y, c=c: fuse_loop(y, c), min_time_s=0.3)
+            vec_us.append(a)
+            loop_us.append(b)
+            ratios.append(b / a)
+        subsets = len(candidate_subsets(n, max_corrupted(n)))
+        print(
+            f"{n:>3} {subsets:>8} {statistics.median(vec_us):>14.1f} "
+            f"{statistics.median(loop_us):>10.1f} {statistics.median(ratios):>6.1f}x"
+        )
+
+
+def bench_step() -> None:
+    rng = np.random.default_rng(1)
+    controller = ParameterInvariantController(window=20, horizon=10)
+    x = 5.0
+    for _ in range(40):
+        u = controller.step(x + rng.normal(0, 0.1), 0.3)
+        x = 0.8 * x + u - 1.0
+    state = {"x": x}
+
+    def one() -> None:
+        u = controller.step(state["x"] + rng.normal(0, 0.1), 0.3)
+        state["x"] = 0.8 * state["x"] + u - 1.0
+
+    print(f"controller step (window 20 / horizon 10): {time_per_call_us(one):.1f} µs per call")
+
+
+def bench_tick() -> None:
+    rng = np.random.default_rng(2)
+    gains = np.array([2.0, 3.0, 4.0, 5.0, 10.0])
+    controller = ParameterInvariantController(window=20, horizon=10)
+    x, durations = 5.0, []
+    for k in range(20000):
+        y = gains * x + rng.standard_normal(5)
+        start = time.perf_counter()
+        fused = fuse(y, gains)
+        alpha = design_alpha(0.1, 1.0, 0.01, fused.information).alpha
+        u = controller.step(fused.estimate, alpha)
+        if k >= 100:
+            durations.append(time.perf_counter() - start)
+        x = 0.8 * x + u - 1.0 + rng.normal(0, 0.1)
+        if k % 30 == 29:
+            x += 5.0
+    d = np.array(durations) * 1e6
+    p50, p99 = np.percentile(d, [50, 99])
+    print(
+        f"fusion + design + control, N=5: p50 {p50:.1f} µs, p99 {p99:.1f} µs, max {d.max():.1f} µs"
+        f" -> p99 is {p99 / 100:.2f} % of a 10 ms tick (target < 2.5 %)"
+    )
+
+
+def main() -> int:
+    print(f"python {sys.version.split()[0]}, numpy {np.__version__}")
+    bench_fusion()
+    bench_step()
+    bench_tick()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
