@@ -24,7 +24,15 @@ import numpy as np
 from rpic_can.control import ControlStatus, ParameterInvariantController
 from rpic_can.design import design_alpha
 from rpic_can.fusion import fuse
-from sim.baselines import FloatArray, FusedState, PIController, fuse_mean, fuse_median
+from sim.baselines import (
+    PI_GAINS,
+    FloatArray,
+    FusedState,
+    PIController,
+    PIGains,
+    fuse_mean,
+    fuse_median,
+)
 from sim.scenarios import Scenario
 
 MethodName = Literal["rpic", "rpic-chi2", "mean", "median", "pi"]
@@ -60,7 +68,7 @@ _NO_THETA = (math.nan, math.nan, math.nan)
 class Method:
     """A fusion rule and a controller for one run of one scenario (stateful)."""
 
-    def __init__(self, name: MethodName, scenario: Scenario) -> None:
+    def __init__(self, name: MethodName, scenario: Scenario, pi_gains: PIGains = PI_GAINS) -> None:
         if name not in METHOD_NAMES:
             raise ValueError(f"method: unknown {name!r}, expected one of {METHOD_NAMES}")
         self.name = name
@@ -76,7 +84,7 @@ class Method:
         self._pic: ParameterInvariantController | None = None
         self._pi: PIController | None = None
         if name == "pi":
-            self._pi = PIController(u_min=plant.u_min, u_max=plant.u_max)
+            self._pi = PIController(pi_gains, u_min=plant.u_min, u_max=plant.u_max)
         else:
             self._pic = ParameterInvariantController(
                 window=scenario.window,
@@ -114,8 +122,8 @@ def _status_name(status: ControlStatus) -> str:
     return str(status.value)
 
 
-def make_method(name: str, scenario: Scenario) -> Method:
-    """A fresh :class:`Method` called ``name`` for ``scenario``."""
+def make_method(name: str, scenario: Scenario, pi_gains: PIGains = PI_GAINS) -> Method:
+    """A fresh :class:`Method` called ``name`` for ``scenario`` (``pi_gains``: for ``pi``)."""
     if name not in METHOD_NAMES:
         raise ValueError(f"method: unknown {name!r}, expected one of {METHOD_NAMES}")
-    return Method(name, scenario)  # type: ignore[arg-type]
+    return Method(name, scenario, pi_gains)  # type: ignore[arg-type]

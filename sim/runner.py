@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sim.attacks import TestPolicy, make_attack
+from sim.baselines import PI_GAINS, PIGains
 from sim.methods import make_method
 from sim.scenarios import Scenario
 
@@ -66,9 +67,16 @@ class Trajectory:
 
 
 def simulate(
-    scenario: Scenario, method: str = "rpic", seed: int = 0, steps: int | None = None
+    scenario: Scenario,
+    method: str = "rpic",
+    seed: int = 0,
+    steps: int | None = None,
+    pi_gains: PIGains = PI_GAINS,
 ) -> Trajectory:
-    """Run ``scenario`` with ``method`` for ``steps`` steps (default: the scenario's)."""
+    """Run ``scenario`` with ``method`` for ``steps`` steps (default: the scenario's).
+
+    ``pi_gains`` replaces the PI baseline's fixed gains (used only to tune them).
+    """
     n_steps = scenario.steps if steps is None else steps
     if n_steps < 1:
         raise ValueError(f"steps: need at least one step, got {n_steps}")
@@ -77,7 +85,7 @@ def simulate(
     plant_seq, sensor_seq, attack_seq = np.random.SeedSequence(seed).spawn(3)
     plant_rng = np.random.default_rng(plant_seq)
     sensor_rng = np.random.default_rng(sensor_seq)
-    ctl = make_method(method, scenario)
+    ctl = make_method(method, scenario, pi_gains)
     n = scenario.sensors.n
     test: TestPolicy = "chi2" if ctl.fusion_rule == "chi2" else "paper"
     attack = make_attack(scenario.attack, n, attack_seq, test=test)
