@@ -1,0 +1,920 @@
+"""Live and recorded inspection of the control loop in rerun.
+
+One small interface for the daemon, ``demo`` and the simulator: the loop builds a
+:class:`TickRecord` per tick and hands it to :meth:`Telemetry.log`, which only appends it to a
+bounded in-memory queue (oldest dropped when full, counted in :attr:`Telemetry.dropped`) and
+returns. A background thread owns a dedicated ``rerun.RecordingStream`` (application id
+``rpic_can``; never rerun's global recording), drains the queue every
+:attr:`TelemetryConfig.flush_period_s` and sends each entity's rows as one column batch
+(``send_columns``), which costs far less than one ``log`` call per value.
+
+Sinks (several at once): save an ``.rrd``, spawn a local viewer, connect to a running viewer by
+gRPC URL, or host a gRPC server plus a web viewer. With no sink configured the object is a
+no-op and rerun is never imported (importing it costs about 0.8 s).
+
+Entities written (rerun 0.41; ``tick`` sequence timeline, ``time`` duration timeline from
+``TickRecord.time_s``, ``wall_time`` timestamp timeline from the host clock at ``log``):
+
+==============================  ==========================================================
+``speed/raw/<sensor>``          what each sensor claims the state is (state unit), NaN if missing
+``speed/estimate``              fused estimate x̂ (state unit)
+``speed/truth``                 true state, when a simulator knows it (state unit)
+``speed/setpoint``              reference r(k) (state unit)
+``tracking/estimate_error``     ‖x̂ − r‖ (state unit)
+``tracking/true_error``         ‖x − r‖ when the truth is known (state unit)
+``tracking/sqrt_eta``           √η, the ‖x − r‖ threshold of the specification (state unit)
+``selection/<sensor>``          Scalars 1/0 (trusted or not) and a StateChange
+                                ``trusted`` / ``rejected`` / ``missing`` (one lane per sensor)
+``alpha/used``                  convergence rate α used this step (dimensionless)
+``alpha/bound``                 Proposition 3 bound; NaN when no controller exists
+``torque/requested``            controller output after clipping (input unit)
+``torque/applied``              what the actuator applied, when known (input unit)
+``torque/limits``               two series, lower and upper limit (input unit)
+``service/state``               engagement state (StateChange)
+``service/fault``               active fault text, empty when none (StateChange)
+``service/events``              state changes and faults from :meth:`Telemetry.event` (TextLog)
+``timing/jitter_ms``            tick start lateness (ms)
+``timing/overruns``             cumulative loop overruns (count)
+``timing/telemetry_dropped``    records dropped by the hand-off queue so far (count)
+==============================  ==========================================================
+
+The default blueprint sent with the recording follows the paper's figures top to bottom —
+state, ‖x − r‖ with √η, input, sensor selection, α — plus a row for the service (state and
+fault lanes, event log, loop timing).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import socket
+import threading
+import time
+import uuid
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any, Final
+from urllib.parse import urlsplit
+
+if TYPE_CHECKING:  # pragma: no cover - typing only; rerun is imported lazily
+    import numpy as np
+    import numpy.typing as npt
+
+__all__ = [
+    "APPLICATION_ID",
+    "ENTITY_GROUPS",
+    "Telemetry",
+    "TelemetryConfig",
+    "TickRecord",
+    "make_blueprint",
+]
+
+_LOG = logging.getLogger(__name__)
+
+APPLICATION_ID: Final = "rpic_can"
+
+#: Entity groups that :attr:`TelemetryConfig.entity_decimate` may name, and what they cover.
+ENTITY_GROUPS: Final[Mapping[str, str]] = {
+    "speed": "speed/raw/*, speed/estimate, speed/truth, speed/setpoint",
+    "tracking": "tracking/*",
+    "selection": "selection/<sensor>",
+    "alpha": "alpha/used, alpha/bound",
+    "torque": "torque/requested, torque/applied, torque/limits",
+    "service": "service/state, service/fault",
+    "timing": "timing/*",
+}
+
+_URL_SCHEMES: Final = ("rerun://", "rerun+http://", "rerun+https://")
+_LEVELS: Final = ("trace", "debug", "info", "warn", "error", "critical")
+
+
+@dataclass(frozen=True, slots=True)
+class TickRecord:
+    """What the loop decided in one tick.
+
+    Attributes:
+        tick: step/tick number (the ``tick`` sequence timeline).
+        time_s: seconds since start, sim time or monotonic (the ``time`` timeline).
+        raw_speeds: per-sensor reading in state units (``z_i / g_i``: what the sensor claims
+            the state is); NaN if missing this tick.
+        trusted: fusion mask per sensor (False if missing).
+        estimate: fused estimate x̂ (state units).
+        alpha: convergence rate α used this step (dimensionless).
+        alpha_bound: Proposition 3 bound; None when no controller exists.
+        setpoint: reference r(k) (state units).
+        u_requested: controller output after clipping (input units).
+        u_applied: what the actuator applied, if known (input units).
+        truth: true state, when a simulator knows it (state units).
+        state: engagement state name, e.g. ``"engaged"``.
+        fault: active fault text, if any.
+        jitter_s: tick start lateness (s).
+        overruns: cumulative loop overruns (count).
+    """
+
+    tick: int
+    time_s: float
+    raw_speeds: tuple[float, ...]
+    trusted: tuple[bool, ...]
+    estimate: float
+    alpha: float
+    alpha_bound: float | None
+    setpoint: float
+    u_requested: float
+    u_applied: float | None = None
+    truth: float | None = None
+    state: str | None = None
+    fault: str | None = None
+    jitter_s: float | None = None
+    overruns: int | None = None
+
+
+def _check_port(name: str, value: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 65535:
+        raise ValueError(f"{name}: must be a TCP port in [1, 65535], got {value!r}")
+
+
+def _check_count(name: str, value: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name}: must be an integer ≥ 1, got {value!r}")
+
+
+@dataclass(frozen=True)
+class TelemetryConfig:
+    """Where telemetry goes and how much of it.
+
+    Attributes:
+        save_path: write an ``.rrd`` file there (overwritten).
+        spawn: spawn a local viewer (the ``rerun`` executable) on ``spawn_port`` and stream to it.
+        connect_url: gRPC URL of a running viewer, e.g. ``"rerun+http://127.0.0.1:9876/proxy"``.
+        serve_web: host a gRPC server on ``grpc_port`` and a web viewer on ``web_port``.
+        web_port: HTTP port of the served web viewer.
+        decimate: log every n-th tick (``tick % decimate == 0``).
+        queue_size: bounded hand-off queue, in records; the oldest is dropped when full.
+        entity_decimate: extra per-group decimation, group name → n (see :data:`ENTITY_GROUPS`);
+            a group is logged on ticks with ``tick % n == 0`` (on top of ``decimate``).
+        flush_period_s: how often the background thread drains the queue and sends (s).
+        spawn_port: gRPC port of the spawned viewer.
+        grpc_port: gRPC port of the server hosted for ``serve_web``.
+        server_memory_limit: memory the hosted gRPC server (``serve_web``) keeps for late
+            viewers, e.g. ``"64MiB"``; the oldest data is dropped beyond it.
+        file_footer: write the ``.rrd`` footer (chunk manifest). rerun keeps per-chunk metadata
+            for it in memory for the whole run (measured ≈ 0.13 MB/s at 100 Hz), so it is off by
+            default; ``rerun rrd optimize`` adds it afterwards. The file reads fine without it.
+        close_timeout_s: how long :meth:`Telemetry.close` waits for each stream to take the
+            data (s).
+        probe_period_s: how often a viewer's TCP port is probed to connect or drop it (s).
+        probe_timeout_s: timeout of one probe (s).
+        viewer_memory_limit: memory limit passed to a spawned viewer, e.g. ``"25%"``, ``"2GB"``.
+    """
+
+    save_path: Path | None = None
+    spawn: bool = False
+    connect_url: str | None = None
+    serve_web: bool = False
+    web_port: int = 9090
+    decimate: int = 1
+    queue_size: int = 4096
+    entity_decimate: Mapping[str, int] = field(default_factory=dict)
+    flush_period_s: float = 0.2
+    spawn_port: int = 9876
+    grpc_port: int = 9876
+    server_memory_limit: str = "64MiB"
+    file_footer: bool = False
+    close_timeout_s: float = 5.0
+    probe_period_s: float = 1.0
+    probe_timeout_s: float = 0.2
+    viewer_memory_limit: str = "25%"
+
+    def __post_init__(self) -> None:
+        if self.save_path is not None:  # accept a str path too
+            object.__setattr__(self, "save_path", Path(self.save_path))
+        if self.connect_url is not None:
+            url = self.connect_url
+            if not isinstance(url, str) or not url.startswith(_URL_SCHEMES):
+                raise ValueError(
+                    f"connect_url: scheme must be one of {', '.join(_URL_SCHEMES)}, got {url!r}"
+                )
+            if not url.rstrip("/").endswith("/proxy"):
+                raise ValueError(f"connect_url: path must be /proxy (rerun's gRPC), got {url!r}")
+            _host_port(url)
+        _check_port("web_port", self.web_port)
+        _check_port("spawn_port", self.spawn_port)
+        _check_port("grpc_port", self.grpc_port)
+        if self.spawn and self.serve_web and self.spawn_port == self.grpc_port:
+            raise ValueError(
+                f"grpc_port: the served gRPC port must differ from spawn_port when both spawn "
+                f"and serve_web are on, both are {self.grpc_port}"
+            )
+        _check_count("decimate", self.decimate)
+        _check_count("queue_size", self.queue_size)
+        for group, n in self.entity_decimate.items():
+            if group not in ENTITY_GROUPS:
+                raise ValueError(
+                    f"entity_decimate: unknown entity group {group!r}; "
+                    f"known groups: {', '.join(ENTITY_GROUPS)}"
+                )
+            _check_count(f"entity_decimate[{group!r}]", n)
+        for name, value in (
+            ("flush_period_s", self.flush_period_s),
+            ("close_timeout_s", self.close_timeout_s),
+            ("probe_period_s", self.probe_period_s),
+            ("probe_timeout_s", self.probe_timeout_s),
+        ):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be a finite number of seconds > 0, got {value!r}")
+        for name, size in (
+            ("server_memory_limit", self.server_memory_limit),
+            ("viewer_memory_limit", self.viewer_memory_limit),
+        ):
+            if not isinstance(size, str) or not size.strip():
+                raise ValueError(f"{name}: expected a size such as '64MiB' or '5%', got {size!r}")
+
+    @property
+    def enabled(self) -> bool:
+        """True when at least one sink is configured."""
+        return (
+            self.save_path is not None
+            or self.spawn
+            or self.connect_url is not None
+            or self.serve_web
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class _Event:
+    tick: int
+    time_s: float
+    text: str
+    level: str
+    wall_ns: int
+
+
+_Item = tuple[TickRecord, int] | _Event
+
+
+@dataclass
+class _Remote:
+    """A viewer the recording is pushed to over gRPC (``connect_url`` or the spawned one)."""
+
+    url: str
+    host: str
+    port: int
+    stream: Any = None
+    next_probe_s: float = 0.0
+    connects: int = 0
+
+
+def _host_port(url: str) -> tuple[str, int]:
+    parts = urlsplit(url)
+    default = 80 if parts.scheme == "rerun+http" else 443
+    try:
+        port = parts.port or default
+    except ValueError as exc:
+        raise ValueError(f"connect_url: bad port in {url!r}: {exc}") from exc
+    if not parts.hostname:
+        raise ValueError(f"connect_url: no host in {url!r}")
+    return parts.hostname, port
+
+
+def _reachable(host: str, port: int, timeout_s: float) -> bool:
+    """True when something accepts TCP connections on ``host:port`` within ``timeout_s``."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return True
+    except OSError:
+        return False
+
+
+def _drop_stream(stream: Any) -> None:
+    try:
+        stream.disconnect()
+    except Exception as exc:  # pragma: no cover - best effort on a lost viewer
+        _LOG.debug("telemetry: disconnect of a lost viewer failed: %s", exc)
+
+
+_SENSOR_COLORS: Final = (
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (127, 127, 127),
+    (188, 189, 34),
+    (23, 190, 207),
+)
+_ESTIMATE_COLOR: Final = (214, 39, 40)
+_TRUTH_COLOR: Final = (20, 20, 20)
+_SETPOINT_COLOR: Final = (120, 120, 120)
+
+
+def make_blueprint(*, state_unit: str = "m/s", input_unit: str = "N·m") -> Any:
+    """The default viewer layout, as a ``rerun.blueprint.Blueprint`` (imports rerun).
+
+    Top to bottom like the paper's figures: state (sensors, estimate, set-point), ‖x − r‖ with
+    √η, input (torque), sensor selection, α; then a row for the service.
+    """
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.TimeSeriesView(
+                origin="/speed", name=f"State: sensors, estimate, set-point [{state_unit}]"
+            ),
+            rrb.TimeSeriesView(origin="/tracking", name=f"‖x − r‖ and √η [{state_unit}]"),
+            rrb.TimeSeriesView(
+                origin="/torque", name=f"Input: requested, applied, limits [{input_unit}]"
+            ),
+            rrb.StateTimelineView(
+                origin="/selection", name="Sensor selection (trusted / rejected)"
+            ),
+            rrb.TimeSeriesView(
+                origin="/alpha",
+                name="α used and Proposition 3 bound [–]",
+                axis_y=rrb.ScalarAxis(range=(0.0, 1.05)),
+            ),
+            rrb.Horizontal(
+                rrb.StateTimelineView(
+                    origin="/service",
+                    contents=["$origin/state", "$origin/fault"],
+                    name="Service state / fault",
+                ),
+                rrb.TextLogView(origin="/service/events", name="Events"),
+                rrb.TimeSeriesView(origin="/timing", name="Loop timing [ms, count]"),
+            ),
+            row_shares=[3, 2, 2, 2, 2, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+class Telemetry:
+    """Hands :class:`TickRecord` s to rerun without blocking the control loop.
+
+    Args:
+        config: sinks and rates; with no sink configured this object does nothing.
+        sensor_names: one name per sensor, in the order of ``raw_speeds`` / ``trusted``; used as
+            entity names, so they must be unique and non-empty and contain no ``/``.
+        u_limits: (lower, upper) actuator limits in input units, drawn on the torque plot.
+        eta: the specification's η in (state units)²; √η is drawn on the ‖x − r‖ plot.
+        state_unit: unit of the state for labels, e.g. ``"m/s"``.
+        input_unit: unit of the input for labels, e.g. ``"N·m"``.
+        recording_id: rerun recording id (a fresh one when None).
+
+    Memory: the hand-off queue holds at most ``queue_size`` records. Viewers reached by gRPC
+    (``connect_url``, ``spawn``) are connected only while a TCP probe of their port succeeds
+    (every ``probe_period_s``), because rerun 0.41's ``GrpcSink`` buffers without bound while it
+    cannot reach its viewer (measured ≈ 0.85 MB/s at 100 Hz). A viewer that is not listening
+    therefore gets nothing, and one that starts listening later gets the data from then on
+    (the ``.rrd`` file, if configured, always has everything). The served gRPC server keeps at
+    most ``server_memory_limit`` for late viewers.
+
+    Raises:
+        ValueError: a malformed argument (the message names it).
+        RuntimeError: a sink could not be opened (spawning the viewer failed, file not
+            writable, port in use).
+    """
+
+    def __init__(
+        self,
+        config: TelemetryConfig,
+        sensor_names: Sequence[str],
+        *,
+        u_limits: tuple[float, float] | None = None,
+        eta: float | None = None,
+        state_unit: str = "m/s",
+        input_unit: str = "N·m",
+        recording_id: str | None = None,
+    ) -> None:
+        names = tuple(sensor_names)
+        if isinstance(sensor_names, str) or not names:
+            raise ValueError(
+                f"sensor_names: expected a non-empty list of names, got {sensor_names!r}"
+            )
+        for name in names:
+            if not isinstance(name, str) or not name or "/" in name or name != name.strip():
+                raise ValueError(
+                    f"sensor_names: each name must be a non-empty string without '/' or "
+                    f"surrounding spaces, got {name!r}"
+                )
+        if len(set(names)) != len(names):
+            raise ValueError(f"sensor_names: names must be unique, got {list(names)}")
+        if u_limits is not None:
+            lo, hi = (float(v) for v in u_limits)
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+                raise ValueError(
+                    f"u_limits: expected finite (lower, upper) with lower ≤ upper, got {u_limits!r}"
+                )
+            u_limits = (lo, hi)
+        if eta is not None and not (math.isfinite(eta) and eta > 0):
+            raise ValueError(f"eta: must be a finite number > 0, got {eta!r}")
+
+        self._config = config
+        self._names = names
+        self._u_limits = u_limits
+        self._eta = eta
+        self._state_unit = state_unit
+        self._input_unit = input_unit
+        self._decimate = config.decimate
+        self._group_every = {g: config.entity_decimate.get(g, 1) for g in ENTITY_GROUPS}
+        self._lock = threading.Lock()
+        self._queue: deque[_Item] = deque(maxlen=config.queue_size)
+        self._dropped = 0
+        self._invalid = 0
+        self._errors = 0
+        self._written = 0
+        self._closed = False
+        self._wake = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._recording_id = recording_id if recording_id is not None else uuid.uuid4().hex
+        self._local: Any = None
+        self._remotes: list[_Remote] = []
+        self._droppers: list[threading.Thread] = []
+        self._active = config.enabled
+        self.urls: dict[str, str] = {}
+        """Where to look: ``"grpc"`` / ``"web"`` URLs of served viewers, ``"file"`` path."""
+        if not self._active:
+            return
+        self._open()
+        self._thread = threading.Thread(target=self._run, name="rpic_can-telemetry", daemon=True)
+        self._thread.start()
+
+    # -- caller side -------------------------------------------------------------------------
+
+    @property
+    def enabled(self) -> bool:
+        """True while records are accepted (a sink is configured and not closed)."""
+        return self._active and not self._closed
+
+    @property
+    def dropped(self) -> int:
+        """Records (and events) dropped because the hand-off queue was full."""
+        return self._dropped
+
+    @property
+    def invalid(self) -> int:
+        """Records skipped because they did not match the sensors (wrong lengths, bad types)."""
+        return self._invalid
+
+    @property
+    def errors(self) -> int:
+        """Batches the background thread failed to send (logged as warnings)."""
+        return self._errors
+
+    @property
+    def viewers_connected(self) -> int:
+        """Viewer streams (``connect_url``, spawned viewer) currently connected."""
+        return sum(r.stream is not None for r in self._remotes)
+
+    @property
+    def written(self) -> int:
+        """Tick records handed to rerun so far."""
+        return self._written
+
+    def log(self, record: TickRecord) -> None:
+        """Queue one tick's record; never blocks on I/O and never raises."""
+        if not self._active or self._closed:
+            return
+        try:
+            if record.tick % self._decimate:
+                return
+            item = (record, time.time_ns())
+        except Exception:  # a malformed record must not reach the loop
+            self._invalid += 1
+            return
+        self._put(item)
+
+    def event(self, tick: int, time_s: float, text: str, level: str = "info") -> None:
+        """Queue a state change or fault message (never decimated); never raises.
+
+        ``level`` is one of trace, debug, info, warn, error, critical.
+        """
+        if not self._active or self._closed:
+            return
+        try:
+            lvl = str(level).lower()
+            if lvl not in _LEVELS:
+                lvl = "info"
+            item = _Event(int(tick), float(time_s), str(text), lvl, time.time_ns())
+        except Exception:
+            self._invalid += 1
+            return
+        self._put(item)
+
+    def _put(self, item: _Item) -> None:
+        with self._lock:
+            if len(self._queue) == self._queue.maxlen:
+                self._dropped += 1
+            self._queue.append(item)
+
+    def close(self) -> None:
+        """Send what is queued, then finish every sink.
+
+        Blocks until the last batch is handed to rerun and each sink has taken it, at most
+        about ``close_timeout_s`` per stream (an unreachable viewer never is a stream here:
+        see :class:`Telemetry`).
+        """
+        if not self._active or self._closed:
+            self._closed = True
+            return
+        self._closed = True
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join()
+        streams = [s for s in (self._local, *(r.stream for r in self._remotes)) if s is not None]
+        for stream in streams:
+            try:
+                stream.flush(timeout_sec=self._config.close_timeout_s)
+            except Exception as exc:  # a viewer that went away while connected
+                _LOG.warning("telemetry: flush on close did not complete: %s", exc)
+            try:
+                stream.disconnect()
+            except Exception as exc:
+                _LOG.warning("telemetry: disconnect failed: %s", exc)
+        self._local = None
+        for remote in self._remotes:
+            remote.stream = None
+        for dropper in self._droppers:
+            dropper.join(timeout=self._config.close_timeout_s + 6.0)
+
+    def __enter__(self) -> Telemetry:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # -- background side ---------------------------------------------------------------------
+
+    def _open(self) -> None:
+        """Open the always-on stream (file, served gRPC) and prepare the viewer connections."""
+        import rerun as rr
+
+        cfg = self._config
+        sinks: list[Any] = []
+        if cfg.save_path is not None:
+            try:
+                cfg.save_path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise RuntimeError(
+                    f"save_path: cannot create {cfg.save_path.parent}: {exc}"
+                ) from exc
+            sinks.append(rr.FileSink(cfg.save_path, write_footer=cfg.file_footer))
+            self.urls["file"] = str(cfg.save_path)
+        if cfg.serve_web:
+            server = rr.GrpcServerSink(
+                port=cfg.grpc_port, server_memory_limit=cfg.server_memory_limit
+            )
+            sinks.append(server)
+            self.urls["grpc"] = server.uri
+        if sinks:
+            self._local = self._new_stream(sinks, "save_path/serve_web")
+        if cfg.serve_web:
+            try:
+                rr.serve_web_viewer(
+                    web_port=cfg.web_port, open_browser=False, connect_to=self.urls["grpc"]
+                )
+            except Exception as exc:
+                raise RuntimeError(f"web_port: could not serve the web viewer: {exc}") from exc
+            self.urls["web"] = f"http://127.0.0.1:{cfg.web_port}/?url={self.urls['grpc']}"
+        if cfg.spawn:
+            try:
+                # A stream is needed only to call spawn; the viewer connection is gated below.
+                probe = rr.RecordingStream(APPLICATION_ID, recording_id=self._recording_id)
+                probe.spawn(
+                    port=cfg.spawn_port, connect=False, memory_limit=cfg.viewer_memory_limit
+                )
+            except Exception as exc:
+                raise RuntimeError(f"spawn: could not start a rerun viewer: {exc}") from exc
+            url = f"rerun+http://127.0.0.1:{cfg.spawn_port}/proxy"
+            self._remotes.append(_Remote(url, "127.0.0.1", cfg.spawn_port))
+            self.urls["spawn"] = url
+        if cfg.connect_url is not None:
+            host, port = _host_port(cfg.connect_url)
+            self._remotes.append(_Remote(cfg.connect_url, host, port))
+        self._update_remotes(force=True)
+
+    def _new_stream(self, sinks: list[Any], what: str) -> Any:
+        import rerun as rr
+
+        stream = rr.RecordingStream(APPLICATION_ID, recording_id=self._recording_id)
+        blueprint = make_blueprint(state_unit=self._state_unit, input_unit=self._input_unit)
+        try:
+            stream.set_sinks(*sinks, default_blueprint=blueprint)
+        except Exception as exc:
+            raise RuntimeError(f"{what}: telemetry sink could not be opened: {exc}") from exc
+        stream.set_log_tick_enabled(False)
+        self._log_static(stream)
+        return stream
+
+    def _update_remotes(self, *, force: bool = False) -> None:
+        """Connect to viewers that listen, drop the streams of viewers that went away.
+
+        rerun 0.41's ``GrpcSink`` buffers without limit while it cannot reach its viewer, so a
+        viewer stream exists only while a TCP probe of the viewer's port succeeds; data logged
+        while no viewer listens is not kept for it (it still goes to the file, if any).
+        """
+        import rerun as rr
+
+        now = time.monotonic()
+        for remote in self._remotes:
+            if not force and now < remote.next_probe_s:
+                continue
+            remote.next_probe_s = now + self._config.probe_period_s
+            up = _reachable(remote.host, remote.port, self._config.probe_timeout_s)
+            if up and remote.stream is None:
+                try:
+                    remote.stream = self._new_stream([rr.GrpcSink(remote.url)], remote.url)
+                    remote.connects += 1
+                except Exception as exc:
+                    _LOG.warning("telemetry: could not connect to %s: %s", remote.url, exc)
+            elif not up and remote.stream is not None:
+                stream, remote.stream = remote.stream, None
+                # disconnect() waits up to 5 s for the lost viewer; do not hold the batch loop.
+                dropper = threading.Thread(
+                    target=_drop_stream, args=(stream,), name="rpic_can-telemetry-drop", daemon=True
+                )
+                dropper.start()
+                self._droppers = [d for d in self._droppers if d.is_alive()] + [dropper]
+
+    def _log_static(self, rec: Any) -> None:
+        import rerun as rr
+
+        su, iu = self._state_unit, self._input_unit
+        for i, name in enumerate(self._names):
+            color = _SENSOR_COLORS[i % len(_SENSOR_COLORS)]
+            rec.log(
+                f"speed/raw/{name}",
+                rr.SeriesLines(names=f"{name} [{su}]", colors=[color], widths=1.0),
+                static=True,
+            )
+            rec.log(
+                f"selection/{name}",
+                rr.SeriesPoints(names=f"{name} trusted [1/0]", colors=[color], markers="cross"),
+                static=True,
+            )
+        statics: tuple[tuple[str, Any], ...] = (
+            (
+                "speed/estimate",
+                rr.SeriesLines(names=f"estimate x̂ [{su}]", colors=[_ESTIMATE_COLOR], widths=2.5),
+            ),
+            (
+                "speed/truth",
+                rr.SeriesLines(names=f"true x [{su}]", colors=[_TRUTH_COLOR], widths=1.5),
+            ),
+            (
+                "speed/setpoint",
+                rr.SeriesLines(names=f"set-point r [{su}]", colors=[_SETPOINT_COLOR], widths=1.5),
+            ),
+            (
+                "tracking/estimate_error",
+                rr.SeriesPoints(
+                    names=f"‖x̂ − r‖ [{su}]",
+                    colors=[_ESTIMATE_COLOR],
+                    markers="cross",
+                    marker_sizes=2.0,
+                ),
+            ),
+            ("tracking/true_error", rr.SeriesLines(names=f"‖x − r‖ [{su}]", colors=[_TRUTH_COLOR])),
+            ("tracking/sqrt_eta", rr.SeriesLines(names=f"√η [{su}]", colors=[_SETPOINT_COLOR])),
+            ("alpha/used", rr.SeriesLines(names="α used [–]", colors=[(31, 119, 180)], widths=1.5)),
+            ("alpha/bound", rr.SeriesLines(names="Prop. 3 bound [–]", colors=[(255, 127, 14)])),
+            (
+                "torque/requested",
+                rr.SeriesLines(names=f"requested [{iu}]", colors=[(31, 119, 180)], widths=1.5),
+            ),
+            ("torque/applied", rr.SeriesLines(names=f"applied [{iu}]", colors=[(44, 160, 44)])),
+            (
+                "torque/limits",
+                rr.SeriesLines(
+                    names=[f"lower limit [{iu}]", f"upper limit [{iu}]"],
+                    colors=[_SETPOINT_COLOR, _SETPOINT_COLOR],
+                ),
+            ),
+            ("timing/jitter_ms", rr.SeriesLines(names="tick jitter [ms]")),
+            ("timing/overruns", rr.SeriesLines(names="overruns [count]")),
+            ("timing/telemetry_dropped", rr.SeriesLines(names="telemetry dropped [count]")),
+        )
+        for path, archetype in statics:
+            rec.log(path, archetype, static=True)
+
+    def _run(self) -> None:
+        period = self._config.flush_period_s
+        while True:
+            closing = self._wake.wait(period)
+            with self._lock:
+                items = list(self._queue)
+                self._queue.clear()
+            try:
+                if self._remotes:
+                    self._update_remotes()
+                if items:
+                    self._send(items)
+            except Exception as exc:
+                self._errors += 1
+                _LOG.warning("telemetry: a batch of %d items was not sent: %s", len(items), exc)
+            if closing:
+                return
+
+    def _streams(self) -> list[Any]:
+        return [s for s in (self._local, *(r.stream for r in self._remotes)) if s is not None]
+
+    def _send(self, items: list[_Item]) -> None:
+        records: list[tuple[TickRecord, int]] = []
+        events: list[_Event] = []
+        n = len(self._names)
+        for item in items:
+            if isinstance(item, _Event):
+                events.append(item)
+                continue
+            rec = item[0]
+            if isinstance(rec, TickRecord) and len(rec.raw_speeds) == n and len(rec.trusted) == n:
+                records.append(item)
+            else:
+                self._invalid += 1
+        streams = self._streams()
+        if records:
+            chunks = self._record_chunks(records)
+            for stream in streams:
+                for path, indexes, columns in chunks:
+                    stream.send_columns(path, indexes=indexes, columns=columns)
+            self._written += len(records)
+        if events:
+            import rerun as rr
+
+            for stream in streams:
+                for ev in events:
+                    stream.set_time("tick", sequence=ev.tick)
+                    stream.set_time("time", duration=ev.time_s)
+                    stream.set_time("wall_time", timestamp=ev.wall_ns * 1e-9)
+                    stream.log("service/events", rr.TextLog(ev.text, level=ev.level.upper()))
+
+    def _record_chunks(self, records: list[tuple[TickRecord, int]]) -> list[tuple[str, Any, Any]]:
+        """Column batches ``(entity path, time columns, component columns)`` for the records."""
+        import numpy as np
+        import rerun as rr
+
+        chunks: list[tuple[str, Any, Any]] = []
+        ticks = np.fromiter((r.tick for r, _ in records), dtype=np.int64, count=len(records))
+        times = np.fromiter((r.time_s for r, _ in records), dtype=np.float64, count=len(records))
+        walls = np.fromiter((w for _, w in records), dtype=np.int64, count=len(records))
+
+        def send(path: str, rows: npt.NDArray[np.bool_] | None, columns: Any) -> None:
+            if rows is None:
+                t, s, w = ticks, times, walls
+            else:
+                t, s, w = ticks[rows], times[rows], walls[rows]
+            if t.size == 0:
+                return
+            indexes = [
+                rr.TimeColumn("tick", sequence=t),
+                rr.TimeColumn("time", duration=s),
+                rr.TimeColumn("wall_time", timestamp=w.astype("datetime64[ns]")),
+            ]
+            chunks.append((path, indexes, columns))
+
+        def group_rows(group: str) -> npt.NDArray[np.bool_] | None:
+            every = self._group_every[group]
+            return None if every == 1 else (ticks % every == 0)
+
+        def subset(
+            rows: npt.NDArray[np.bool_] | None, values: npt.NDArray[Any]
+        ) -> npt.NDArray[Any]:
+            return values if rows is None else values[rows]
+
+        def optional(
+            rows: npt.NDArray[np.bool_] | None, values: list[float | None]
+        ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64]]:
+            present = np.fromiter((v is not None for v in values), dtype=bool, count=len(values))
+            if rows is not None:
+                present &= rows
+            arr = np.array([v for v, p in zip(values, present, strict=True) if p], dtype=np.float64)
+            return present, arr
+
+        recs = [r for r, _ in records]
+        estimate = np.array([r.estimate for r in recs], dtype=np.float64)
+        setpoint = np.array([r.setpoint for r in recs], dtype=np.float64)
+        truths: list[float | None] = [r.truth for r in recs]
+
+        # state, sensors, estimate, set-point
+        rows = group_rows("speed")
+        raw = np.array([r.raw_speeds for r in recs], dtype=np.float64).reshape(len(recs), -1)
+        for i, name in enumerate(self._names):
+            send(f"speed/raw/{name}", rows, rr.Scalars.columns(scalars=subset(rows, raw[:, i])))
+        send("speed/estimate", rows, rr.Scalars.columns(scalars=subset(rows, estimate)))
+        send("speed/setpoint", rows, rr.Scalars.columns(scalars=subset(rows, setpoint)))
+        present, truth = optional(rows, truths)
+        send("speed/truth", present, rr.Scalars.columns(scalars=truth))
+
+        # ‖x − r‖ with √η
+        rows = group_rows("tracking")
+        send(
+            "tracking/estimate_error",
+            rows,
+            rr.Scalars.columns(scalars=np.abs(subset(rows, estimate - setpoint))),
+        )
+        present, truth = optional(rows, truths)
+        if present.any():
+            send(
+                "tracking/true_error",
+                present,
+                rr.Scalars.columns(scalars=np.abs(truth - setpoint[present])),
+            )
+        if self._eta is not None:
+            count = len(recs) if rows is None else int(rows.sum())
+            send(
+                "tracking/sqrt_eta",
+                rows,
+                rr.Scalars.columns(scalars=np.full(count, math.sqrt(self._eta))),
+            )
+
+        # sensor selection
+        rows = group_rows("selection")
+        mask = np.array([r.trusted for r in recs], dtype=bool).reshape(len(recs), -1)
+        missing = ~np.isfinite(raw)
+        for i, name in enumerate(self._names):
+            bits = mask[:, i] & ~missing[:, i]
+            labels = np.where(missing[:, i], "missing", np.where(bits, "trusted", "rejected"))
+            send(
+                f"selection/{name}",
+                rows,
+                [
+                    *rr.Scalars.columns(scalars=subset(rows, bits.astype(np.float64))),
+                    *rr.StateChange.columns(state=subset(rows, labels).tolist()),
+                ],
+            )
+
+        # α and its bound
+        rows = group_rows("alpha")
+        alpha = np.array([r.alpha for r in recs], dtype=np.float64)
+        bound = np.array(
+            [math.nan if r.alpha_bound is None else r.alpha_bound for r in recs], dtype=np.float64
+        )
+        send("alpha/used", rows, rr.Scalars.columns(scalars=subset(rows, alpha)))
+        send("alpha/bound", rows, rr.Scalars.columns(scalars=subset(rows, bound)))
+
+        # input
+        rows = group_rows("torque")
+        u_req = np.array([r.u_requested for r in recs], dtype=np.float64)
+        send("torque/requested", rows, rr.Scalars.columns(scalars=subset(rows, u_req)))
+        present, applied = optional(rows, [r.u_applied for r in recs])
+        send("torque/applied", present, rr.Scalars.columns(scalars=applied))
+        if self._u_limits is not None:
+            count = len(recs) if rows is None else int(rows.sum())
+            limits = np.tile(np.array(self._u_limits, dtype=np.float64), (count, 1))
+            send("torque/limits", rows, rr.Scalars.columns(scalars=limits))
+
+        # service state and fault lanes
+        rows = group_rows("service")
+        states = [r.state for r in recs]
+        present = np.fromiter((s is not None for s in states), dtype=bool, count=len(states))
+        if rows is not None:
+            present &= rows
+        if present.any():
+            send(
+                "service/state",
+                present,
+                rr.StateChange.columns(
+                    state=[str(s) for s, p in zip(states, present, strict=True) if p]
+                ),
+            )
+        faults = [r.fault for r in recs]
+        has_state = present  # a fault lane only where the service reports its state
+        fault_rows = has_state | np.fromiter(
+            (f is not None for f in faults), dtype=bool, count=len(faults)
+        )
+        if rows is not None:
+            fault_rows &= rows
+        if fault_rows.any():
+            send(
+                "service/fault",
+                fault_rows,
+                rr.StateChange.columns(
+                    state=[(f or "") for f, p in zip(faults, fault_rows, strict=True) if p]
+                ),
+            )
+
+        # loop timing
+        rows = group_rows("timing")
+        present, jitter = optional(rows, [r.jitter_s for r in recs])
+        send("timing/jitter_ms", present, rr.Scalars.columns(scalars=jitter * 1e3))
+        overruns: list[float | None] = [
+            None if r.overruns is None else float(r.overruns) for r in recs
+        ]
+        present, over = optional(rows, overruns)
+        send("timing/overruns", present, rr.Scalars.columns(scalars=over))
+        last = np.zeros(len(recs), dtype=bool)
+        last[-1] = True
+        send(
+            "timing/telemetry_dropped",
+            last,
+            rr.Scalars.columns(scalars=np.array([float(self._dropped)])),
+        )
+        return chunks
