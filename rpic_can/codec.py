@@ -80,16 +80,24 @@ class FrameRejected(ValueError):
         reason: which check failed.
         arbitration_id: the frame's id.
         message_name: the catalogue message for that id, or ``None`` if unknown.
+        counter: the frame's alive counter when its CRC was good (``range`` rejections),
+            else ``None``; the receiver keeps its counter sequence with it.
     """
 
     def __init__(
-        self, reason: Reason, arbitration_id: int, message_name: str | None, detail: str
+        self,
+        reason: Reason,
+        arbitration_id: int,
+        message_name: str | None,
+        detail: str,
+        counter: int | None = None,
     ) -> None:
         where = message_name if message_name is not None else "unknown message"
         super().__init__(f"frame 0x{arbitration_id:03X} ({where}) rejected [{reason}]: {detail}")
         self.reason = reason
         self.arbitration_id = arbitration_id
         self.message_name = message_name
+        self.counter = counter
 
 
 class EncodeError(ValueError):
@@ -438,6 +446,7 @@ class Codec:
                     arbitration_id,
                     spec.name,
                     f"signal {signal.name} raw value {value} outside its range or enum",
+                    counter=int(raw[COUNTER_SIGNAL]),
                 )
             values[signal.name] = (
                 value if signal.is_integer else value * signal.scale + signal.offset
