@@ -3,6 +3,8 @@
 
     python3 dev.py demo    set up .venv/ and run the main job
     python3 dev.py test    set up .venv/ and run ruff, mypy and the whole pytest suite
+                           (the vcan tests in a VM when the host kernel has no vcan0)
+    python3 dev.py hil     only the vcan tests (tests/hil), in a VM if need be (docs/vcan-vm.md)
     python3 dev.py setup   only create/refresh .venv/
     python3 dev.py bench   run every benchmark script in benchmarks/
 
@@ -53,6 +55,13 @@ def setup() -> None:
 
 
 def test(args: list[str]) -> int:
+    """ruff, mypy, the host pytest suite, then the vcan suite (in a VM if the host has no vcan0).
+
+    With vcan0 up on the host everything runs in one pytest. Otherwise the host part runs with
+    ``-m "not vcan"`` and the vcan part through tools/vcan_vm.py; under CI=true the vcan part
+    must run and pass. pytest's "no tests collected" (5) fails either part. Extra arguments go
+    to the host pytest only.
+    """
     setup()
     for check in (
         (BIN / "ruff", "check", "."),
@@ -60,11 +69,49 @@ def test(args: list[str]) -> int:
     ):
         if _run(*check) != 0:
             return 1
-    rc = _run(PY, "-m", "pytest", *args)
+    vcan_here = _run(sys.executable, VCAN_VM, "check", "--setup") == 0
+    rc = _pytest_rc(_run(PY, "-m", "pytest", *(() if vcan_here else ("-m", "not vcan")), *args))
+    if vcan_here:
+        return rc
+    # Run the vcan part even when the host part failed: both verdicts are worth having.
+    hil_rc = hil([])
+    return rc or hil_rc
+
+
+# tools/vcan_vm.py's code for "assets or host tools unavailable, nothing booted".
+VCAN_VM = ROOT / "tools" / "vcan_vm.py"
+VM_UNAVAILABLE = 120
+HIL_PYTEST = ("-m", "pytest", "-m", "vcan", "tests/hil", "-p", "no:cacheprovider")
+
+
+def _pytest_rc(rc: int) -> int:
     if rc == PYTEST_NO_TESTS:
         print("pytest collected no tests: treating that as a failure", file=sys.stderr)
         return 1
     return rc
+
+
+def hil(args: list[str]) -> int:
+    """Only the vcan suite: directly when the host has vcan0, else in one VM (tools/vcan_vm.py).
+
+    Extra arguments go to pytest. Outside CI a VM that cannot be prepared is a loud warning and
+    success; under CI=true it is a failure, as is any failing or empty vcan run.
+    """
+    setup()
+    if _run(sys.executable, VCAN_VM, "check", "--setup") == 0:
+        return _pytest_rc(_run(PY, *HIL_PYTEST, *args))
+    rel_py = PY.relative_to(ROOT)
+    rc = _run(sys.executable, VCAN_VM, "run", "--", rel_py, *HIL_PYTEST, *args)
+    if rc == VM_UNAVAILABLE and os.environ.get("CI") != "true":
+        banner = "!" * 78
+        print(
+            f"{banner}\nWARNING: the vcan tests did NOT run: the VM could not be prepared (see\n"
+            "tools/vcan_vm.py's message above; .ci/install-vm-deps installs what it needs).\n"
+            f"Under CI=true this is a failure.\n{banner}",
+            file=sys.stderr,
+        )
+        return 0
+    return _pytest_rc(rc)
 
 
 def demo(args: list[str]) -> int:
@@ -85,7 +132,7 @@ def main() -> int:
     if task == "setup":
         setup()
         return 0
-    tasks = {"test": test, "demo": demo, "bench": bench}
+    tasks = {"test": test, "hil": hil, "demo": demo, "bench": bench}
     if task not in tasks:
         print(__doc__)
         return 0 if task in ("-h", "--help") else 2

@@ -84,6 +84,14 @@ PASSED_ENV = (
 )
 
 
+# Tools that want a writable cache directory get one on the guest's /tmp (root fs is read-only).
+GUEST_WRITABLE_DIRS = {
+    "MPLCONFIGDIR": "matplotlib",
+    "XDG_CACHE_HOME": "cache",
+    "HYPOTHESIS_STORAGE_DIRECTORY": "hypothesis",
+}
+
+
 class VmError(Exception):
     """A failure of the VM harness itself, carrying the exit code that reports it."""
 
@@ -317,8 +325,8 @@ def guest_environment(repo: Path, vng_dir: Path) -> dict[str, str]:
     env["PATH"] = os.pathsep.join(dict.fromkeys(p for p in parts if p))
     # The guest's root file system is the host's, read-only (with tmpfs overlays on /tmp etc.).
     env["PYTHONDONTWRITEBYTECODE"] = "1"
-    env["MPLCONFIGDIR"] = "/tmp/rpic_can-guest/matplotlib"
-    env["XDG_CACHE_HOME"] = "/tmp/rpic_can-guest/cache"
+    for key, sub in GUEST_WRITABLE_DIRS.items():
+        env[key] = f"/tmp/rpic_can-guest/{sub}"  # the guest's /tmp is a writable tmpfs overlay
     env["RPIC_CAN_IN_VM"] = "1"
     return env
 
@@ -347,8 +355,9 @@ def guest_script(
         "rc=$?",
         'if [ "$rc" -ne 0 ]; then echo "$rc" > "$R/vcan_failed"; sync; exit 0; fi',
         'date +%s.%N > "$R/vcan_ready"',
-        "mkdir -p /tmp/rpic_can-guest/matplotlib /tmp/rpic_can-guest/cache",
-        f"cd {q(str(repo))} || exit 0",
+        "mkdir -p " + " ".join(q(env[k]) for k in GUEST_WRITABLE_DIRS if k in env),
+        f"cd {q(str(repo))} || {{ echo 'guest: cannot cd to {repo}' > \"$R/output.log\";"
+        ' echo 126 > "$R/exit_code"; exit 0; }',
         "env -i \\",
     ]
     lines += [f"  {q(f'{key}={value}')} \\" for key, value in sorted(env.items())]

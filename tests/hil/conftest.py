@@ -1,0 +1,195 @@
+"""Fixtures for tests on a real SocketCAN vcan bus (run in the VM of tools/vcan_vm.py if need be).
+
+Policy for ``@pytest.mark.vcan`` tests when the bus is missing: under ``CI=true`` they FAIL (a CI
+run that silently skipped the bus tests would prove nothing); elsewhere they are skipped with the
+reason. The interface name is ``vcan0`` unless ``RPIC_CAN_VCAN_CHANNEL`` names another one.
+The same policy applies to the can-utils programs (``candump``, ``cansend``, ``cangen``).
+
+The bus recorder is ``candump -L`` (Debian's can-utils), not python-can's ``can.Logger``: it is an
+independent witness that shares no code with the project or with python-can, and its log format
+(``(seconds.micros) channel ID#DATA``) is the one candump/canplayer users know. Use the
+``candump_recorder`` fixture: ``rec = candump_recorder()`` starts a recorder on the channel and
+returns once candump's socket is attached to the bus; ``rec.stop()`` ends it and returns the
+frames as :class:`CandumpFrame` (all recorders are stopped at teardown; the raw log stays at
+``rec.log_path``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+CHANNEL_ENV = "RPIC_CAN_VCAN_CHANNEL"
+CAN_UTILS = ("candump", "cansend", "cangen")
+RCVLIST = Path("/proc/net/can/rcvlist_all")
+
+
+def vcan_channel() -> str:
+    """Name of the vcan interface the tests use: ``$RPIC_CAN_VCAN_CHANNEL`` or ``vcan0``."""
+    return os.environ.get(CHANNEL_ENV, "").strip() or "vcan0"
+
+
+def interface_is_up(channel: str) -> bool:
+    """True when network interface ``channel`` exists and is administratively up."""
+    try:
+        socket.if_nametoindex(channel)
+        flags = int((Path("/sys/class/net") / channel / "flags").read_text().strip(), 16)
+    except (OSError, ValueError):
+        return False
+    return bool(flags & 0x1)  # IFF_UP
+
+
+def missing_bus_reason(channel: str) -> str | None:
+    """Why the vcan tests cannot run here, or None when ``channel`` and can-utils are present."""
+    if not interface_is_up(channel):
+        return (
+            f"no up SocketCAN interface {channel!r} on this kernel; run the vcan tests with "
+            "'python3 dev.py hil' (tools/vcan_vm.py boots a VM with one)"
+        )
+    absent = [tool for tool in CAN_UTILS if shutil.which(tool) is None]
+    if absent:
+        return f"can-utils programs {absent} not on PATH (apt-get install can-utils)"
+    return None
+
+
+def in_ci() -> bool:
+    """True under CI=true, where a missing bus is a failure rather than a reason to skip."""
+    return os.environ.get("CI", "").strip().lower() == "true"
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    if item.get_closest_marker("vcan") is None:
+        return
+    reason = missing_bus_reason(vcan_channel())
+    if reason is None:
+        return
+    if in_ci():
+        pytest.fail(f"CI=true and the vcan bus is unavailable: {reason}", pytrace=False)
+    pytest.skip(reason)
+
+
+@dataclasses.dataclass(frozen=True)
+class CandumpFrame:
+    """One line of a ``candump -L`` log: receive time (s since the epoch), channel and frame."""
+
+    timestamp_s: float
+    channel: str
+    arbitration_id: int
+    data: bytes
+    is_extended_id: bool
+    is_remote_frame: bool
+    is_fd: bool
+
+    @staticmethod
+    def parse(line: str) -> CandumpFrame:
+        """Parse ``(1700000000.123456) vcan0 123#DEADBEEF`` (also ``##`` FD and ``#R`` RTR)."""
+        try:
+            stamp, channel, frame = line.split()
+            timestamp_s = float(stamp.strip("()"))
+            ident, _, payload = frame.partition("#")
+        except ValueError as exc:
+            raise ValueError(f"line: not a candump -L line: {line!r}") from exc
+        is_fd = payload.startswith("#")
+        if is_fd:
+            payload = payload[2:]  # the flags nibble after '##'
+        is_remote = payload.upper().startswith("R")
+        try:
+            data = b"" if is_remote else bytes.fromhex(payload)
+            arbitration_id = int(ident, 16)
+        except ValueError as exc:
+            raise ValueError(f"line: bad identifier or payload in {line!r}") from exc
+        return CandumpFrame(
+            timestamp_s=timestamp_s,
+            channel=channel,
+            arbitration_id=arbitration_id,
+            data=data,
+            is_extended_id=len(ident) == 8,
+            is_remote_frame=is_remote,
+            is_fd=is_fd,
+        )
+
+
+def _receiver_count(channel: str) -> int:
+    """Number of CAN_RAW receivers registered on ``channel`` (from /proc/net/can/rcvlist_all)."""
+    try:
+        text = RCVLIST.read_text()
+    except OSError:
+        return -1
+    return sum(1 for line in text.splitlines() if line.split()[:1] == [channel])
+
+
+class CandumpRecorder:
+    """A ``candump -L <channel>`` subprocess writing a log file; stop() returns its frames."""
+
+    def __init__(self, channel: str, log_path: Path, start_timeout_s: float = 30.0) -> None:
+        if start_timeout_s <= 0:
+            raise ValueError(f"start_timeout_s: must be positive seconds, got {start_timeout_s}")
+        self.channel = channel
+        self.log_path = log_path
+        before = _receiver_count(channel)
+        self._log = log_path.open("wb")
+        self._proc = subprocess.Popen(
+            ["candump", "-L", channel], stdout=self._log, stderr=subprocess.PIPE
+        )
+        deadline = time.monotonic() + start_timeout_s
+        # candump prints nothing when ready; its receiver appearing in the kernel's list means
+        # it is attached. Without /proc/net/can, fall back to a fixed pause.
+        if before < 0:
+            time.sleep(1.0)
+        while before >= 0 and _receiver_count(channel) <= before:
+            if self._proc.poll() is not None:
+                err = self._proc.stderr.read().decode(errors="replace") if self._proc.stderr else ""
+                raise RuntimeError(f"candump -L {channel} exited {self._proc.returncode}: {err}")
+            if time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError(f"candump -L {channel} not attached after {start_timeout_s} s")
+            time.sleep(0.02)
+
+    def stop(self) -> list[CandumpFrame]:
+        """End candump (SIGINT, as a user would) and return the frames it logged, in order."""
+        if self._proc.poll() is None:
+            self._proc.send_signal(signal.SIGINT)
+            try:
+                self._proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait(timeout=10)
+        if self._proc.stderr is not None:
+            self._proc.stderr.close()
+        self._log.close()
+        return self.frames()
+
+    def frames(self) -> list[CandumpFrame]:
+        """The frames logged so far."""
+        text = self.log_path.read_text()
+        return [CandumpFrame.parse(line) for line in text.splitlines() if line.strip()]
+
+
+@pytest.fixture
+def channel() -> str:
+    """The vcan interface name for this run."""
+    return vcan_channel()
+
+
+@pytest.fixture
+def candump_recorder(tmp_path: Path, channel: str) -> Iterator[Callable[[], CandumpRecorder]]:
+    """Factory: each call starts a ``candump -L`` recorder on the channel (stopped at teardown)."""
+    started: list[CandumpRecorder] = []
+
+    def start() -> CandumpRecorder:
+        recorder = CandumpRecorder(channel, tmp_path / f"candump-{len(started)}.log")
+        started.append(recorder)
+        return recorder
+
+    yield start
+    for recorder in started:
+        recorder.stop()
