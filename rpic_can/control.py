@@ -20,7 +20,9 @@ with the α of that step. What the paper leaves open is decided here:
   fits the window — the limit of a ridge regularisation toward the last fit);
 * until a full-rank fit exists, a small bounded excitation (a fixed ±1 pattern times
   ``excitation`` around the last applied input) is applied instead of a design;
-* a fit that yields a non-finite input holds the last applied input; nothing returns NaN/inf.
+* an unusable fit (non-finite, or ``1/b`` of the wrong sign when the sign is known) designs
+  with the last good fit; a design that is still non-finite holds the last applied input;
+  nothing returns NaN/inf.
 """
 
 from __future__ import annotations
@@ -29,12 +31,14 @@ import math
 from collections import deque
 from dataclasses import dataclass
 from enum import Enum
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 from scipy.linalg import lapack
 
 FloatArray = npt.NDArray[np.float64]
+Identification = Literal["inverse", "forward"]
 
 __all__ = [
     "ControlStatus",
@@ -57,6 +61,7 @@ class ControlStatus(Enum):
     IDLE = "idle"  # no step yet
     EXCITING = "exciting"  # window too short or not yet excited: excitation applied
     DESIGNED = "designed"  # the designed input was applied
+    PRIOR = "prior"  # this window's fit was unusable: designed with the last good fit
     HOLD = "hold"  # the fit was unusable: the last applied input is held
 
 
@@ -108,17 +113,54 @@ def _fit(x: FloatArray, u: FloatArray, prior: FloatArray, rcond: float) -> Inver
     phi[:, 0] = x[1:]
     phi[:, 1] = x[:-1]
     phi[:, 2] = 1.0
-    # Unit-norm columns; an all-zero column stays zero and is dropped by the cut-off below.
-    scale = np.maximum(np.sqrt(np.einsum("ij,ij->j", phi, phi)), np.finfo(np.float64).tiny)
-    # LAPACK's gesdd directly: numpy's svd wrapper costs more than the 19×3 factorisation.
-    left, sv, right_t, info = lapack.dgesdd(phi / scale, full_matrices=0)
-    if info != 0:
-        return InverseModelFit(theta=prior.copy(), rank=0, condition=math.inf)
-    rank = int(np.count_nonzero(sv > rcond * sv[0])) if sv[0] > 0.0 else 0
-    coeff = (left[:, :rank].T @ (u - phi @ prior)) / sv[:rank]
-    theta = prior + (right_t[:rank].T @ coeff) / scale
-    condition = float(sv[0] / sv[-1]) if rank == N_PARAMS else math.inf
+    theta, rank, condition = _guarded_lstsq(phi, u, prior, rcond)
     return InverseModelFit(theta=theta, rank=rank, condition=condition)
+
+
+def _fit_forward(x: FloatArray, u: FloatArray, prior: FloatArray, rcond: float) -> InverseModelFit:
+    """Fit the plant ``x(n+1) = a x(n) + b u(n) + μ`` and express it as θ.
+
+    The estimate noise then sits on the left-hand side instead of in a regressor, and a
+    window in which the input is an exact function of the state (a fixed feedback law)
+    leaves the unseen direction at the prior instead of fitting the law itself.
+    """
+    psi = np.empty((u.size, N_PARAMS))
+    psi[:, 0] = x[:-1]
+    psi[:, 1] = u
+    psi[:, 2] = 1.0
+    prior_model = _model_from_theta(prior)
+    model, rank, condition = _guarded_lstsq(psi, x[1:], prior_model, rcond)
+    a, b, mu = model
+    if b == 0.0 or not math.isfinite(b):
+        return InverseModelFit(theta=np.full(N_PARAMS, np.nan), rank=rank, condition=condition)
+    return InverseModelFit(
+        theta=np.array([1.0 / b, -a / b, -mu / b]), rank=rank, condition=condition
+    )
+
+
+def _model_from_theta(theta: FloatArray) -> FloatArray:
+    """``[a, b, μ]`` from ``θ = [1/b, −a/b, −μ/b]`` (zeros when θ₁ = 0)."""
+    if theta[0] == 0.0:
+        return np.zeros(N_PARAMS)
+    b = 1.0 / theta[0]
+    return np.array([-theta[1] * b, b, -theta[2] * b])
+
+
+def _guarded_lstsq(
+    a: FloatArray, y: FloatArray, prior: FloatArray, rcond: float
+) -> tuple[FloatArray, int, float]:
+    """Least squares ``a p ≈ y`` that keeps ``prior`` in directions the data cannot see."""
+    # Unit-norm columns; an all-zero column stays zero and is dropped by the cut-off below.
+    scale = np.maximum(np.sqrt(np.einsum("ij,ij->j", a, a)), np.finfo(np.float64).tiny)
+    # LAPACK's gesdd directly: numpy's svd wrapper costs more than the 19×3 factorisation.
+    left, sv, right_t, info = lapack.dgesdd(a / scale, full_matrices=0)
+    if info != 0:
+        return prior.copy(), 0, math.inf
+    rank = int(np.count_nonzero(sv > rcond * sv[0])) if sv[0] > 0.0 else 0
+    coeff = (left[:, :rank].T @ (y - a @ prior)) / sv[:rank]
+    solution = prior + (right_t[:rank].T @ coeff) / scale
+    condition = float(sv[0] / sv[-1]) if rank == a.shape[1] else math.inf
+    return solution, rank, condition
 
 
 def desired_trajectory(estimate: float, alpha: float, reference: npt.ArrayLike) -> FloatArray:
@@ -168,6 +210,12 @@ class ParameterInvariantController:
         min_rows: window rows (input, next estimate pairs) needed before designing (≥ 3).
         excitation: amplitude of the start-up excitation, in input units (≥ 0).
         rcond: relative singular-value cut-off of the guarded solve.
+        identification: ``"inverse"`` fits ``u(n) = θ·[x(n+1), x(n), 1]`` exactly as the
+            paper's eq. (5)–(6) do; ``"forward"`` fits the plant ``x(n+1) = a x(n) + b u(n)
+            + μ`` and converts it to θ. Both agree on noise-free data. On noisy closed-loop
+            data the inverse fit drifts θ₁ = 1/b toward 0 (the input is an exact function of
+            the noisy regressor x̂(n), so the window teaches it the controller's own law),
+            and the controller degenerates to a fixed feedback; see docs/controller.md.
     """
 
     def __init__(
@@ -179,7 +227,15 @@ class ParameterInvariantController:
         min_rows: int = N_PARAMS,
         excitation: float = 1.0,
         rcond: float = 1e-9,
+        identification: Identification = "inverse",
+        input_gain_sign: int | None = None,
     ) -> None:
+        if input_gain_sign not in (None, 1, -1):
+            raise ValueError(f"input_gain_sign: expected None, 1 or -1, got {input_gain_sign!r}")
+        if identification not in ("inverse", "forward"):
+            raise ValueError(
+                f"identification: expected 'inverse' or 'forward', got {identification!r}"
+            )
         if not isinstance(window, int) or window < N_PARAMS + 1:
             raise ValueError(f"window: need at least {N_PARAMS + 1} estimates, got {window!r}")
         if not isinstance(horizon, int) or horizon < 1:
@@ -199,6 +255,8 @@ class ParameterInvariantController:
         self.min_rows = min_rows
         self.excitation = float(excitation)
         self.rcond = float(rcond)
+        self.identification = identification
+        self.input_gain_sign = input_gain_sign
         self._x: deque[float] = deque(maxlen=window)
         self._u: deque[float] = deque(maxlen=window - 1)
         self.reset()
@@ -299,20 +357,29 @@ class ParameterInvariantController:
     ) -> float:
         if self.rows >= self.min_rows:
             prior = self._theta if self._theta is not None else np.zeros(N_PARAMS)
-            fit = _fit(np.fromiter(self._x, float), np.fromiter(self._u, float), prior, self.rcond)
+            fitter = _fit if self.identification == "inverse" else _fit_forward
+            fit = fitter(
+                np.fromiter(self._x, float), np.fromiter(self._u, float), prior, self.rcond
+            )
             self.last_fit = fit
-            if np.isfinite(fit.theta).all() and (fit.rank == N_PARAMS or self._theta is not None):
-                plan = plan_inputs(fit.theta, desired_trajectory(estimate, alpha, reference))
-                if np.isfinite(plan).all():
-                    self._theta = fit.theta
-                    self._excite_center = None
-                    self.last_plan = plan
-                    self.status = ControlStatus.DESIGNED
-                    return float(plan[0])
-            if self._theta is not None:
-                self.last_plan = np.empty(0)
-                self.status = ControlStatus.HOLD
-                return last_applied
+            plausible = self.input_gain_sign is None or fit.theta[0] * self.input_gain_sign > 0
+            usable = bool(np.isfinite(fit.theta).all()) and plausible
+            if usable and (fit.rank == N_PARAMS or self._theta is not None):
+                theta, status = fit.theta, ControlStatus.DESIGNED
+            elif self._theta is not None:
+                theta, status = self._theta, ControlStatus.PRIOR
+            else:
+                return self._excite(last_applied)
+            plan = plan_inputs(theta, desired_trajectory(estimate, alpha, reference))
+            if np.isfinite(plan).all():
+                self._theta = theta
+                self._excite_center = None
+                self.last_plan = plan
+                self.status = status
+                return float(plan[0])
+            self.last_plan = np.empty(0)
+            self.status = ControlStatus.HOLD
+            return last_applied
         return self._excite(last_applied)
 
     def _excite(self, last_applied: float) -> float:

@@ -69,8 +69,15 @@ def run_noise_free(
     x0: float,
     u_min: float = -math.inf,
     u_max: float = math.inf,
+    identification: str = "inverse",
 ) -> tuple[np.ndarray, np.ndarray, ParameterInvariantController]:
-    controller = ParameterInvariantController(window=20, horizon=10, u_min=u_min, u_max=u_max)
+    controller = ParameterInvariantController(
+        window=20,
+        horizon=10,
+        u_min=u_min,
+        u_max=u_max,
+        identification=identification,  # type: ignore[arg-type]
+    )
     x = np.empty(alphas.size + 1)
     u = np.empty(alphas.size)
     x[0] = x0
@@ -80,8 +87,11 @@ def run_noise_free(
     return x, u, controller
 
 
+@pytest.mark.parametrize("identification", ["inverse", "forward"])
 @pytest.mark.parametrize("seed", range(100))
-def test_noise_free_plant_contracts_by_alpha_once_the_window_is_full(seed: int) -> None:
+def test_noise_free_plant_contracts_by_alpha_once_the_window_is_full(
+    seed: int, identification: str
+) -> None:
     rng = np.random.default_rng(1000 + seed)
     a = rng.uniform(-2, 2)  # stable and unstable, unknown to the controller
     b = rng.uniform(0.2, 3) * rng.choice([-1, 1])
@@ -90,8 +100,10 @@ def test_noise_free_plant_contracts_by_alpha_once_the_window_is_full(seed: int) 
     constant_alpha = seed % 2 == 0
     alphas = np.full(steps, rng.uniform(0, 0.9)) if constant_alpha else rng.uniform(0, 0.9, steps)
     reference = np.where(np.arange(steps) < 35, rng.uniform(-5, 5), rng.uniform(-5, 5))
-    x, _, controller = run_noise_free(a, b, mu, alphas, reference, x0=rng.uniform(-5, 5))
-    assert controller.status is ControlStatus.DESIGNED
+    x, _, controller = run_noise_free(
+        a, b, mu, alphas, reference, x0=rng.uniform(-5, 5), identification=identification
+    )
+    assert controller.status in (ControlStatus.DESIGNED, ControlStatus.PRIOR)
     for k in range(controller.window, steps):
         error, following = x[k] - reference[k], x[k + 1] - reference[k]
         scale = 1.0 + abs(x[k]) + abs(reference[k])
@@ -177,6 +189,49 @@ def test_degenerate_windows_never_give_nan() -> None:
         assert math.isfinite(u)
 
 
+def test_on_noisy_closed_loop_data_the_papers_fit_learns_its_own_law() -> None:
+    """Measured finding (docs/controller.md): regulation holds, identification does not.
+
+    The applied input is an exact function of the noisy x̂(n), so regressing u on
+    [x̂(n+1), x̂(n), 1] attenuates θ₁ = 1/b toward 0 step after step until the window
+    only teaches the controller's own feedback law; that law still regulates §5.1.
+    """
+    rng = np.random.default_rng(4)
+    gains = np.array([2.0, 3.0, 4.0, 5.0, 10.0])
+    controller = ParameterInvariantController()
+    x, theta1, states = 5.0, [], []
+    for k in range(600):
+        estimate = float(gains @ (gains * x + rng.standard_normal(5)) / (gains @ gains))
+        u = controller.step(estimate, 0.288)
+        x = 0.8 * x + u - 1.0 + rng.normal(0, 0.1)
+        if k >= 300:
+            assert controller.theta is not None
+            theta1.append(controller.theta[0])
+            states.append(x)
+    assert abs(float(np.median(theta1))) < 0.05  # the true 1/b is 1
+    assert float(np.sqrt(np.mean(np.square(states)))) < 0.2  # yet x is held near 0
+
+
+def test_known_input_sign_rejects_implausible_fits() -> None:
+    controller = ParameterInvariantController(window=8, horizon=3, input_gain_sign=1)
+    x = 1.0
+    for _ in range(12):
+        u = controller.step(x, 0.5)
+        x = 0.9 * x + 2.0 * u
+    good = controller.theta
+    assert good is not None and good[0] > 0
+    # A window that says "more input, less state" is not believed: the last good fit designs.
+    u = 1.0
+    for _ in range(8):  # the plant flips the sign of its input gain (b = −2)
+        controller.observe(x, u)
+        u = -u
+        x = 0.9 * x - 2.0 * u
+    controller.step(x, 0.5, applied=u)
+    assert controller.last_fit is not None and controller.last_fit.theta[0] < 0
+    assert controller.status is ControlStatus.PRIOR
+    assert controller.theta == pytest.approx(good)
+
+
 def test_fit_keeps_the_prior_in_directions_the_data_cannot_see() -> None:
     x = np.full(10, 2.0)  # constant state: only θ₁ + θ₂ and θ₃ directions are not seen
     u = np.full(9, 1.0)
@@ -201,6 +256,8 @@ def test_fit_keeps_the_prior_in_directions_the_data_cannot_see() -> None:
         ({"min_rows": 2}, "min_rows"),
         ({"excitation": -1.0}, "excitation"),
         ({"rcond": 0.0}, "rcond"),
+        ({"identification": "magic"}, "identification"),
+        ({"input_gain_sign": 2}, "input_gain_sign"),
     ],
 )
 def test_bad_settings_are_named(kwargs: dict[str, float], name: str) -> None:
