@@ -79,9 +79,10 @@ class PIGains:
     ki: float
 
 
-# Tuned once by sim.tuning.tune_pi on disturbance-stable (a = 0.8), paper fusion, 20 seeds:
-# the grid point with the smallest RMS error after the warm-up (see docs/paper-reproduction.md).
-PI_GAINS = PIGains(kp=0.8, ki=0.3)
+# Tuned once by sim.tuning.tune_pi (default grid, seeds 1000..1019) on disturbance-stable
+# (a = 0.8, paper fusion, no attack): mean RMS error 0.896. The grid point with the smallest
+# mean RMS error after the warm-up; see docs/paper-reproduction.md.
+PI_GAINS = PIGains(kp=0.8, ki=0.05)
 
 
 class PIController:
