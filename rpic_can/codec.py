@@ -125,7 +125,7 @@ class MessageSpec:
     signals: tuple[str, ...]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class DecodedFrame:
     """A frame that passed the codec's checks.
 
@@ -289,6 +289,7 @@ class Codec:
         self._by_id = by_id
         self._by_name = by_name
         self._data_ids = {e.spec.data_id: e.spec.name for e in by_id.values()}
+        self._table = crc8_h2f_table()
 
     @property
     def database(self) -> Any:
@@ -408,7 +409,7 @@ class Codec:
         if entry is None:
             raise FrameRejected(Reason.UNKNOWN, arbitration_id, None, "id not in the catalogue")
         spec = entry.spec
-        payload = bytes(data)
+        payload = data if type(data) is bytes else bytes(data)
         if len(payload) != spec.length:
             raise FrameRejected(
                 Reason.LENGTH,
@@ -416,7 +417,7 @@ class Codec:
                 spec.name,
                 f"{len(payload)} bytes, expected {spec.length}",
             )
-        table = crc8_h2f_table()
+        table = self._table
         crc = CRC8_H2F_INIT
         for byte in payload[1:]:
             crc = table[crc ^ byte]
@@ -451,12 +452,7 @@ class Codec:
             values[signal.name] = (
                 value if signal.is_integer else value * signal.scale + signal.offset
             )
-        return DecodedFrame(
-            name=spec.name,
-            frame_id=arbitration_id,
-            counter=int(raw[COUNTER_SIGNAL]),
-            signals=values,
-        )
+        return DecodedFrame(spec.name, arbitration_id, int(raw[COUNTER_SIGNAL]), values)
 
     def decode_message(self, message: can.Message) -> DecodedFrame:
         """:meth:`decode` for a ``can.Message``; extended, remote, error and FD frames are
