@@ -470,6 +470,10 @@ def run_in_vm(command: Sequence[str], assets: KernelAssets, options: RunOptions)
         str(options.cpus),
         "--rwdir",
         str(run_dir),
+        # The guest mounts tmpfs over /var/cache (and /var/log, /var/tmp, ...), hiding the
+        # default cache: share the kernel tree explicitly so its modules stay reachable.
+        "--rodir",
+        str(assets.root),
         "--cwd",
         str(REPO_ROOT),
         "--verbose",  # kernel and init messages go to the console log, for boot diagnostics
