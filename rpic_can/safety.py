@@ -11,7 +11,8 @@ States (values as in the DBC's ``RPIC_STATUS.STATE``):
   → ``PAUSED``; bus fault, stale cruise command, stale powertrain status, too few valid speed
   sensors or a non-finite controller request → ``FAULT``.
 * ``PAUSED`` — driver override by accelerator: inactive request; releasing it re-engages
-  (same fault, brake and cancel rules as ``ENGAGED``).
+  (same fault, brake and cancel rules as ``ENGAGED``; a non-finite request on release is a
+  fault).
 * ``FAULT`` — latched: only a fresh ENGAGE/RESUME edge with the conditions met leaves it
   (directly to ``ENGAGED``, or ``PAUSED`` if the accelerator is pressed).
 
@@ -393,13 +394,11 @@ class CommandGate:
             return TransitionReason.BRAKE
         if cruise.cancel:
             return TransitionReason.CANCEL
-        if paused:
-            return None if cruise.accel_pressed else TransitionReason.ACCEL_RELEASED
         if cruise.accel_pressed:
-            return TransitionReason.ACCEL_PRESSED
+            return None if paused else TransitionReason.ACCEL_PRESSED
         if not math.isfinite(requested_torque_nm):
             return TransitionReason.INVALID_REQUEST
-        return None
+        return TransitionReason.ACCEL_RELEASED if paused else None
 
     def _engage_refusal(
         self,

@@ -160,6 +160,7 @@ TABLE: list[tuple[GateState, dict[str, Any], GateState, R | None, R | None]] = [
         None,
     ),
     (S.PAUSED, {}, S.ENGAGED, R.ACCEL_RELEASED, None),
+    (S.PAUSED, {"requested_torque_nm": math.nan}, S.FAULT, R.INVALID_REQUEST, None),
     (
         S.PAUSED,
         {"cruise": replace(IDLE, accel_pressed=True, brake_pressed=True)},
