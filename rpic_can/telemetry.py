@@ -309,6 +309,9 @@ _SENSOR_COLORS: Final = (
 _ESTIMATE_COLOR: Final = (214, 39, 40)
 _TRUTH_COLOR: Final = (20, 20, 20)
 _SETPOINT_COLOR: Final = (120, 120, 120)
+_TRUSTED_COLOR: Final = (44, 160, 44)
+_REJECTED_COLOR: Final = (214, 39, 40)
+_MISSING_COLOR: Final = (150, 150, 150)
 
 
 def make_blueprint(*, state_unit: str = "m/s", input_unit: str = "N·m") -> Any:
@@ -334,7 +337,6 @@ def make_blueprint(*, state_unit: str = "m/s", input_unit: str = "N·m") -> Any:
             rrb.TimeSeriesView(
                 origin="/alpha",
                 name="α used and Proposition 3 bound [–]",
-                axis_y=rrb.ScalarAxis(range=(0.0, 1.05)),
             ),
             rrb.Horizontal(
                 rrb.StateTimelineView(
@@ -347,7 +349,9 @@ def make_blueprint(*, state_unit: str = "m/s", input_unit: str = "N·m") -> Any:
             ),
             row_shares=[3, 2, 2, 2, 2, 2],
         ),
-        collapse_panels=True,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline="tick", state="collapsed"),
     )
 
 
@@ -658,6 +662,10 @@ class Telemetry:
             rec.log(
                 f"selection/{name}",
                 rr.SeriesPoints(names=f"{name} trusted [1/0]", colors=[color], markers="cross"),
+                rr.StateConfiguration(
+                    values=["trusted", "rejected", "missing"],
+                    colors=[_TRUSTED_COLOR, _REJECTED_COLOR, _MISSING_COLOR],
+                ),
                 static=True,
             )
         statics: tuple[tuple[str, Any], ...] = (
@@ -740,12 +748,16 @@ class Telemetry:
             else:
                 self._invalid += 1
         streams = self._streams()
+        self._written += len(records)
+        if not streams:
+            return  # nobody listens (viewer not up, no file): drop without converting
         if records:
-            chunks = self._record_chunks(records)
-            for stream in streams:
-                for path, indexes, columns in chunks:
+            for path, indexes, columns in self._record_chunks(records):
+                for stream in streams:
                     stream.send_columns(path, indexes=indexes, columns=columns)
-            self._written += len(records)
+                # Let the control loop take the GIL between entities: converting a batch
+                # holds it for milliseconds otherwise (up to the 5 ms switch interval).
+                time.sleep(0)
         if events:
             import rerun as rr
 
@@ -779,6 +791,7 @@ class Telemetry:
                 rr.TimeColumn("wall_time", timestamp=w.astype("datetime64[ns]")),
             ]
             chunks.append((path, indexes, columns))
+            time.sleep(0)  # yield the GIL to the control loop between entities
 
         def group_rows(group: str) -> npt.NDArray[np.bool_] | None:
             every = self._group_every[group]
