@@ -229,7 +229,10 @@ class ParameterInvariantController:
         rcond: float = 1e-9,
         identification: Identification = "inverse",
         input_gain_sign: int | None = None,
+        max_condition: float = math.inf,
     ) -> None:
+        if not max_condition >= 1.0:
+            raise ValueError(f"max_condition: must be >= 1, got {max_condition}")
         if input_gain_sign not in (None, 1, -1):
             raise ValueError(f"input_gain_sign: expected None, 1 or -1, got {input_gain_sign!r}")
         if identification not in ("inverse", "forward"):
@@ -257,6 +260,7 @@ class ParameterInvariantController:
         self.rcond = float(rcond)
         self.identification = identification
         self.input_gain_sign = input_gain_sign
+        self.max_condition = float(max_condition)
         self._x: deque[float] = deque(maxlen=window)
         self._u: deque[float] = deque(maxlen=window - 1)
         self.reset()
@@ -352,35 +356,58 @@ class ParameterInvariantController:
             raise ValueError("setpoint: must be finite")
         return ref
 
+    def identify(self) -> InverseModelFit | None:
+        """Fit θ on the window as it stands and keep it as the last good fit if usable.
+
+        For a window filled by :meth:`observe` while someone else drives, so that the first
+        design after taking over has a fit to fall back on. None while the window is too short.
+        """
+        if self.rows < self.min_rows:
+            return None
+        fit = self._fit_window()
+        if self._usable(fit):
+            self._theta = fit.theta
+        return fit
+
+    def _fit_window(self) -> InverseModelFit:
+        prior = self._theta if self._theta is not None else np.zeros(N_PARAMS)
+        fitter = _fit if self.identification == "inverse" else _fit_forward
+        fit = fitter(np.fromiter(self._x, float), np.fromiter(self._u, float), prior, self.rcond)
+        self.last_fit = fit
+        return fit
+
+    def _usable(self, fit: InverseModelFit) -> bool:
+        """Finite, of the known input sign, conditioned well enough, and determined."""
+        if not np.isfinite(fit.theta).all():
+            return False
+        if self.input_gain_sign is not None and fit.theta[0] * self.input_gain_sign <= 0:
+            return False
+        if fit.rank == N_PARAMS:
+            return fit.condition <= self.max_condition
+        return self._theta is not None  # rank-deficient: the prior fills the unseen directions
+
     def _design(
         self, estimate: float, alpha: float, reference: FloatArray, last_applied: float
     ) -> float:
-        if self.rows >= self.min_rows:
-            prior = self._theta if self._theta is not None else np.zeros(N_PARAMS)
-            fitter = _fit if self.identification == "inverse" else _fit_forward
-            fit = fitter(
-                np.fromiter(self._x, float), np.fromiter(self._u, float), prior, self.rcond
-            )
-            self.last_fit = fit
-            plausible = self.input_gain_sign is None or fit.theta[0] * self.input_gain_sign > 0
-            usable = bool(np.isfinite(fit.theta).all()) and plausible
-            if usable and (fit.rank == N_PARAMS or self._theta is not None):
-                theta, status = fit.theta, ControlStatus.DESIGNED
-            elif self._theta is not None:
-                theta, status = self._theta, ControlStatus.PRIOR
-            else:
-                return self._excite(last_applied)
-            plan = plan_inputs(theta, desired_trajectory(estimate, alpha, reference))
-            if np.isfinite(plan).all():
-                self._theta = theta
-                self._excite_center = None
-                self.last_plan = plan
-                self.status = status
-                return float(plan[0])
+        if self.rows < self.min_rows:
+            return self._excite(last_applied)
+        fit = self._fit_window()
+        if self._usable(fit):
+            theta, status = fit.theta, ControlStatus.DESIGNED
+        elif self._theta is not None:
+            theta, status = self._theta, ControlStatus.PRIOR
+        else:
+            return self._excite(last_applied)
+        plan = plan_inputs(theta, desired_trajectory(estimate, alpha, reference))
+        if not np.isfinite(plan).all():
             self.last_plan = np.empty(0)
             self.status = ControlStatus.HOLD
             return last_applied
-        return self._excite(last_applied)
+        self._theta = theta
+        self._excite_center = None
+        self.last_plan = plan
+        self.status = status
+        return float(plan[0])
 
     def _excite(self, last_applied: float) -> float:
         if self._excite_center is None:

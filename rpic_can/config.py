@@ -1,0 +1,258 @@
+"""The service's configuration: one TOML file, validated by pydantic.
+
+Every value has a default suited to a passenger car on a 500 kbit/s bus; a file only needs
+the values that differ. Every invalid value is rejected at start with its field path and the
+reason (:class:`ConfigError`). Units are in the field names: ``_mps`` m/s, ``_s`` seconds,
+``_hz`` hertz, ``_nm`` N·m. α*, η and σ are per *control period* and in m/s (DESIGN.md §2b).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from rpic_can.validity import SPEED_SENSORS
+
+__all__ = [
+    "BusConfig",
+    "ConfigError",
+    "ControllerConfig",
+    "DesignConfig",
+    "FusionConfig",
+    "LoopConfig",
+    "ReferenceConfig",
+    "SafetyConfig",
+    "SensorConfig",
+    "ServiceConfig",
+    "TelemetrySinkConfig",
+    "ValidityThresholds",
+    "load_config",
+    "parse_config",
+]
+
+
+class ConfigError(ValueError):
+    """The configuration is invalid; ``errors`` lists ``(field path, reason)`` pairs."""
+
+    def __init__(self, source: str, errors: list[tuple[str, str]]) -> None:
+        self.source = source
+        self.errors = errors
+        lines = "\n".join(f"  {path}: {reason}" for path, reason in errors)
+        super().__init__(f"invalid configuration {source}:\n{lines}")
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class BusConfig(_Section):
+    """The CAN bus (python-can's ``interface`` and ``channel``)."""
+
+    interface: str = "socketcan"
+    channel: str = "can0"
+    bitrate: int = Field(500_000, gt=0, le=1_000_000, description="bit/s (classic CAN)")
+
+
+class LoopConfig(_Section):
+    """Timing of the service loop."""
+
+    rate_hz: float = Field(
+        100.0, gt=0, le=1000, description="tick rate; torque frames go out each tick"
+    )
+    control_period_s: float = Field(
+        0.1, gt=0, le=2.0, description="controller redesign period; a whole number of ticks"
+    )
+    status_rate_hz: float = Field(10.0, gt=0, le=100, description="status frame rate")
+    overrun_fault_s: float = Field(
+        0.1, gt=0, description="a tick starting this late latches the LOOP_OVERRUN fault"
+    )
+
+    @property
+    def tick_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def ticks_per_control(self) -> int:
+        return round(self.control_period_s * self.rate_hz)
+
+    @property
+    def ticks_per_status(self) -> int:
+        return max(1, round(self.rate_hz / self.status_rate_hz))
+
+    @model_validator(mode="after")
+    def _whole_ticks(self) -> LoopConfig:
+        ratio = self.control_period_s * self.rate_hz
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(
+                f"control_period_s: {self.control_period_s} s is not a whole number of "
+                f"{self.tick_s:g} s ticks"
+            )
+        return self
+
+
+class SensorConfig(_Section):
+    """One speed sensor: ``reading = gain · speed + noise`` with noise ``std_mps``."""
+
+    enabled: bool = True
+    gain: float = Field(1.0, gt=0, description="reading per unit of true speed")
+    std_mps: float = Field(0.05, gt=0, description="noise standard deviation, m/s")
+
+
+class GnssSensorConfig(SensorConfig):
+    """The GNSS speed: its noise is the frame's speed accuracy, floored at ``std_mps``."""
+
+    std_mps: float = Field(0.05, gt=0, description="lowest noise std believed, m/s")
+    use_frame_accuracy: bool = True
+
+
+class SensorsConfig(_Section):
+    FL: SensorConfig = SensorConfig()
+    FR: SensorConfig = SensorConfig()
+    RL: SensorConfig = SensorConfig()
+    RR: SensorConfig = SensorConfig()
+    GNSS: GnssSensorConfig = GnssSensorConfig(std_mps=0.1)
+
+    def by_name(self, name: str) -> SensorConfig:
+        value: SensorConfig = getattr(self, name)
+        return value
+
+
+class FusionConfig(_Section):
+    policy: Literal["paper", "chi2"] = "paper"
+    max_corrupted: int | None = Field(
+        None, ge=0, description="sensors that may lie; None: the most the count allows"
+    )
+    significance: float = Field(0.01, gt=0, lt=1, description="chi2 policy's test level")
+
+
+class DesignConfig(_Section):
+    """Proposition 3, per control period, in m/s."""
+
+    alpha_star: float = Field(0.4, ge=0, le=1, description="desired contraction of e² per period")
+    eta_mps2: float = Field(0.09, gt=0, description="η: error² (m/s)² above which it applies")
+    sigma_mps2: float = Field(1e-4, ge=0, description="σ: process-noise variance per period")
+    alpha_max: float = Field(0.98, ge=0, le=1, description="cap on the α used")
+    alpha_fallback: float = Field(
+        1.0, ge=0, le=1, description="α used when no controller exists (Corollary 2 fails)"
+    )
+
+
+class ControllerConfig(_Section):
+    window: int = Field(20, ge=4, le=500, description="estimates in the identification window")
+    horizon: int = Field(10, ge=1, le=200, description="control periods designed ahead")
+    identification: Literal["inverse", "forward"] = "forward"
+    input_gain_sign: Literal[-1, 1] | None = Field(
+        1, description="sign of the torque→speed gain (+1), or None if unknown"
+    )
+    excitation_nm: float = Field(
+        50.0, ge=0, le=1000, description="start-up excitation amplitude while the window is short"
+    )
+    max_condition: float = Field(
+        float("inf"), ge=1, description="a worse-conditioned window keeps the last good fit"
+    )
+    rcond: float = Field(1e-9, gt=0, lt=1)
+
+
+class ReferenceConfig(_Section):
+    """Comfort limits of the set-speed shaping."""
+
+    max_accel_mps2: float = Field(2.0, gt=0, le=10)
+    max_decel_mps2: float = Field(3.5, gt=0, le=10)
+    max_jerk_mps3: float = Field(2.5, gt=0, le=50)
+
+
+class SafetyConfig(_Section):
+    """Command limits and engagement rules (DESIGN.md §4)."""
+
+    torque_min_nm: float = Field(-3000.0, le=0)
+    torque_max_nm: float = Field(2000.0, ge=0)
+    rate_limit_nm_per_s: float = Field(5000.0, gt=0, description="largest change of the request")
+    min_valid_speed_sensors: int = Field(3, ge=1, le=len(SPEED_SENSORS))
+    max_set_speed_mps: float = Field(45.0, gt=0, le=70)
+
+    @model_validator(mode="after")
+    def _limits(self) -> SafetyConfig:
+        if self.torque_min_nm >= self.torque_max_nm:
+            raise ValueError("torque_min_nm: must be below torque_max_nm")
+        return self
+
+
+class ValidityThresholds(_Section):
+    stale_periods: float = Field(10.0, gt=0, description="cycle times before a message is stale")
+    invalid_after: int = Field(3, ge=1, description="bad frames in a row that invalidate")
+    valid_after: int = Field(3, ge=1, description="good frames in a row that revalidate")
+    bus_silence_s: float = Field(0.1, gt=0, description="no frame at all for this long: silent bus")
+    min_gnss_fix: int = Field(1, ge=1, le=5)
+
+
+class TelemetrySinkConfig(_Section):
+    save_path: Path | None = None
+    spawn: bool = False
+    connect_url: str | None = None
+    serve_web: bool = False
+    web_port: int = Field(9090, gt=0, lt=65536)
+    decimate: int = Field(1, ge=1, le=1000)
+
+
+class ServiceConfig(_Section):
+    """The whole configuration file."""
+
+    bus: BusConfig = BusConfig()
+    loop: LoopConfig = LoopConfig()
+    sensors: SensorsConfig = SensorsConfig()
+    fusion: FusionConfig = FusionConfig()
+    design: DesignConfig = DesignConfig()
+    controller: ControllerConfig = ControllerConfig()
+    reference: ReferenceConfig = ReferenceConfig()
+    safety: SafetyConfig = SafetyConfig()
+    validity: ValidityThresholds = ValidityThresholds()
+    telemetry: TelemetrySinkConfig = TelemetrySinkConfig()
+
+    @property
+    def sensor_names(self) -> tuple[str, ...]:
+        """Enabled speed sensors in status-mask order."""
+        return tuple(n for n in SPEED_SENSORS if self.sensors.by_name(n).enabled)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ServiceConfig:
+        enabled = len(self.sensor_names)
+        if self.safety.min_valid_speed_sensors > enabled:
+            raise ValueError(
+                f"safety.min_valid_speed_sensors: {self.safety.min_valid_speed_sensors} "
+                f"exceeds the {enabled} enabled sensors"
+            )
+        return self
+
+
+def _format_errors(error: ValidationError) -> list[tuple[str, str]]:
+    out = []
+    for item in error.errors():
+        path = ".".join(str(p) for p in item["loc"]) or "(file)"
+        message = item["msg"].removeprefix("Value error, ")
+        out.append((path, message))
+    return out
+
+
+def parse_config(data: dict[str, Any], source: str = "<dict>") -> ServiceConfig:
+    """Validate a decoded TOML document; raise :class:`ConfigError` naming every bad field."""
+    try:
+        return ServiceConfig.model_validate(data)
+    except ValidationError as error:
+        raise ConfigError(source, _format_errors(error)) from None
+
+
+def load_config(path: str | Path) -> ServiceConfig:
+    """Read and validate a TOML configuration file."""
+    file = Path(path)
+    try:
+        text = file.read_text(encoding="utf-8")
+    except OSError as error:
+        raise ConfigError(str(file), [("(file)", f"cannot be read: {error.strerror}")]) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(str(file), [("(file)", f"is not valid TOML: {error}")]) from None
+    return parse_config(data, str(file))

@@ -1,0 +1,295 @@
+"""One tick of the cruise-control service, without any bus, clock or I/O.
+
+Each tick (default 100 Hz) :meth:`CruiseControl.tick` takes the receive snapshot of the
+validity layer and
+
+1. whitens the valid speed readings (GNSS noise from its frame's accuracy) and fuses them
+   (Proposition 1), dropping sensors that are missing or invalid this tick;
+2. accumulates the fused estimate, its variance and the applied torque over the control
+   period; at each control-period boundary (default 0.1 s) it averages them and
+   * while not engaged, lets the controller *observe* the driver's driving (so that on
+     engagement its window is already full and excited, DESIGN.md §2b);
+   * while engaged, designs α (Proposition 3) from the averaged information, shapes the
+     set speed into a reference plan, and steps the controller (Proposition 2) with the
+     torque the powertrain actually applied;
+3. passes the held request through the command gate (limits, rate limit, state machine).
+
+The service, the demo, the replay tool and the tests all drive this same class.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rpic_can.config import ServiceConfig
+from rpic_can.control import ControlStatus, ParameterInvariantController
+from rpic_can.design import design_alpha
+from rpic_can.fusion import FusionResult, fuse, max_corrupted
+from rpic_can.reference import ReferenceLimits, ReferenceShaper
+from rpic_can.safety import (
+    CommandGate,
+    FaultCode,
+    GateConfig,
+    GateOutput,
+    GateState,
+    TorqueCommand,
+    Transition,
+)
+from rpic_can.validity import ReceiveSnapshot
+
+__all__ = ["CruiseControl", "TickResult", "gate_config"]
+
+_DESIGNING = (GateState.ENGAGED,)
+
+
+@dataclass(frozen=True)
+class TickResult:
+    """What the service decided on one tick.
+
+    Attributes:
+        tick: tick number since start.
+        time_s: the tick's time (monotonic s).
+        command: the torque request to send.
+        state, fault: the gate's state and latched fault after this tick.
+        transition: the state change taken this tick, if any.
+        sensors: sensor names (status-mask order).
+        speeds_mps: each sensor's reading as a speed (reading / gain), NaN when not valid.
+        trusted: per sensor, trusted by the fusion this tick (False when not valid).
+        estimate_mps: fused speed (NaN when no sensor is valid).
+        information: ``c_Sᵀ c_S`` of the trusted sensors this tick, 1/(m/s)² (0 when none).
+        alpha: the α of the latest design (per control period).
+        alpha_bound: Proposition 3's bound at the latest design (None: no controller exists).
+        reference_mps: the shaped reference speed now.
+        set_speed_mps: the driver's set speed (NaN if no valid cruise command).
+        requested_nm: the controller's (held) request before the gate.
+        applied_nm: the powertrain's applied torque (NaN when stale).
+        designed: a control period ended on this tick and the controller ran.
+        controller_status: what the controller did at its latest step.
+    """
+
+    tick: int
+    time_s: float
+    command: TorqueCommand
+    state: GateState
+    fault: FaultCode
+    transition: Transition | None
+    sensors: tuple[str, ...]
+    speeds_mps: tuple[float, ...]
+    trusted: tuple[bool, ...]
+    estimate_mps: float
+    information: float
+    alpha: float
+    alpha_bound: float | None
+    reference_mps: float
+    set_speed_mps: float
+    requested_nm: float
+    applied_nm: float
+    designed: bool
+    controller_status: ControlStatus
+
+    @property
+    def trusted_mask(self) -> int:
+        """The trusted sensors as status-frame bits (bit i = ``sensors[i]``)."""
+        return sum(1 << i for i, t in enumerate(self.trusted) if t)
+
+
+def gate_config(config: ServiceConfig) -> GateConfig:
+    """The command gate's limits from the service configuration (rate limit per tick)."""
+    s = config.safety
+    per_tick = s.rate_limit_nm_per_s * config.loop.tick_s
+    return GateConfig(
+        torque_min_nm=s.torque_min_nm,
+        torque_max_nm=s.torque_max_nm,
+        rate_limit_nm=max(0.5, round(per_tick * 2.0) / 2.0),
+        min_valid_speed_sensors=s.min_valid_speed_sensors,
+        resolution_nm=0.5,
+    )
+
+
+class CruiseControl:
+    """Fusion, α design, control and command gate, one tick at a time."""
+
+    def __init__(self, config: ServiceConfig) -> None:
+        self.config = config
+        c = config.controller
+        self._sensors = config.sensor_names
+        self._gains = np.array([config.sensors.by_name(n).gain for n in self._sensors])
+        self._stds = np.array([config.sensors.by_name(n).std_mps for n in self._sensors])
+        self._period_ticks = config.loop.ticks_per_control
+        self._period_s = config.loop.control_period_s
+        self.controller = ParameterInvariantController(
+            window=c.window,
+            horizon=c.horizon,
+            u_min=config.safety.torque_min_nm,
+            u_max=config.safety.torque_max_nm,
+            excitation=c.excitation_nm,
+            rcond=c.rcond,
+            identification=c.identification,
+            input_gain_sign=c.input_gain_sign,
+            max_condition=c.max_condition,
+        )
+        r = config.reference
+        self.reference = ReferenceShaper(
+            ReferenceLimits(r.max_accel_mps2, r.max_decel_mps2, r.max_jerk_mps3)
+        )
+        self.gate = CommandGate(gate_config(config))
+        self._tick = -1
+        self._acc_estimate = 0.0
+        self._acc_variance = 0.0
+        self._acc_fused = 0
+        self._acc_applied = 0.0
+        self._acc_applied_n = 0
+        self._held_nm = math.nan
+        self._alpha = config.design.alpha_fallback
+        self._alpha_bound: float | None = None
+
+    @property
+    def sensors(self) -> tuple[str, ...]:
+        return self._sensors
+
+    def force_fault(self, now_s: float, fault: FaultCode) -> GateOutput:
+        """Latch a fault seen outside the numeric path (internal error, loop overrun)."""
+        return self.gate.force_fault(now_s, fault)
+
+    # ------------------------------------------------------------------ the tick
+    def tick(self, snapshot: ReceiveSnapshot) -> TickResult:
+        """Decide this tick's request from the validity layer's snapshot."""
+        self._tick += 1
+        speeds, fused = self._fuse(snapshot)
+        applied = (
+            snapshot.powertrain.value.applied_torque_nm
+            if snapshot.powertrain.valid and snapshot.powertrain.value is not None
+            else math.nan
+        )
+        cruise = snapshot.cruise.value if snapshot.cruise.valid else None
+        set_speed = (
+            min(cruise.set_speed_mps, self.config.safety.max_set_speed_mps)
+            if cruise is not None
+            else math.nan
+        )
+        if fused is not None:
+            self._acc_estimate += fused.estimate
+            self._acc_variance += fused.variance
+            self._acc_fused += 1
+        if math.isfinite(applied):
+            self._acc_applied += applied
+            self._acc_applied_n += 1
+
+        designed = False
+        if (self._tick + 1) % self._period_ticks == 0:
+            designed = self._control_period(set_speed)
+
+        state_before = self.gate.state
+        request = self._held_nm if state_before in _DESIGNING else applied
+        gate = self.gate.step_snapshot(snapshot, request if math.isfinite(request) else 0.0)
+        if gate.state is not state_before and gate.state is GateState.ENGAGED:
+            # Entering control: the reference starts at the measured speed and the request
+            # continues from the applied torque until the next design.
+            start = fused.estimate if fused is not None else self.reference.speed_mps
+            self.reference.reset(start)
+            self._held_nm = applied if math.isfinite(applied) else 0.0
+
+        trusted_valid = tuple(bool(t) for t in fused.mask) if fused is not None else ()
+        return TickResult(
+            tick=self._tick,
+            time_s=snapshot.time_s,
+            command=gate.command,
+            state=gate.state,
+            fault=gate.fault,
+            transition=gate.transition,
+            sensors=self._sensors,
+            speeds_mps=tuple(speeds),
+            trusted=self._expand(trusted_valid, speeds),
+            estimate_mps=fused.estimate if fused is not None else math.nan,
+            information=fused.information if fused is not None else 0.0,
+            alpha=self._alpha,
+            alpha_bound=self._alpha_bound,
+            reference_mps=self.reference.speed_mps,
+            set_speed_mps=set_speed,
+            requested_nm=self._held_nm,
+            applied_nm=applied,
+            designed=designed,
+            controller_status=self.controller.status,
+        )
+
+    # ------------------------------------------------------------------ pieces
+    def _fuse(self, snapshot: ReceiveSnapshot) -> tuple[list[float], FusionResult | None]:
+        """Speeds per sensor (NaN when invalid) and the fusion over the valid ones."""
+        speeds: list[float] = []
+        z, gains, stds = [], [], []
+        for i, name in enumerate(self._sensors):
+            reading = snapshot.speeds[name]
+            if not reading.valid or reading.speed_mps is None:
+                speeds.append(math.nan)
+                continue
+            std = float(self._stds[i])
+            if name == "GNSS" and self.config.sensors.GNSS.use_frame_accuracy:
+                std = max(std, reading.accuracy_mps or std)
+            gain = float(self._gains[i])
+            speeds.append(reading.speed_mps / gain)
+            z.append(reading.speed_mps)
+            gains.append(gain)
+            stds.append(std)
+        if not z:
+            return speeds, None
+        z_arr, g_arr, s_arr = np.array(z), np.array(gains), np.array(stds)
+        m_allowed = max_corrupted(len(z))
+        m_config = self.config.fusion.max_corrupted
+        m = m_allowed if m_config is None else min(m_config, m_allowed)
+        fused = fuse(
+            z_arr / s_arr,
+            g_arr / s_arr,
+            max_corrupted=m,
+            policy=self.config.fusion.policy,
+            significance=self.config.fusion.significance,
+        )
+        return speeds, fused
+
+    @staticmethod
+    def _expand(trusted_valid: tuple[bool, ...], speeds: list[float]) -> tuple[bool, ...]:
+        """Map the fusion mask (over valid sensors only) back onto all sensors."""
+        out, j = [], 0
+        for speed in speeds:
+            if math.isnan(speed):
+                out.append(False)
+            else:
+                out.append(trusted_valid[j] if j < len(trusted_valid) else False)
+                j += 1
+        return tuple(out)
+
+    def _control_period(self, set_speed: float) -> bool:
+        """End of a control period: observe or design. Returns whether the controller ran."""
+        n = self._acc_fused
+        estimate = self._acc_estimate / n if n else math.nan
+        # Variance of a mean of n estimates with independent noise: Σ var / n².
+        information = n * n / self._acc_variance if n and self._acc_variance > 0 else 0.0
+        applied_mean = self._acc_applied / self._acc_applied_n if self._acc_applied_n else math.nan
+        self._acc_estimate = self._acc_variance = self._acc_applied = 0.0
+        self._acc_fused = self._acc_applied_n = 0
+        # The torque applied over the period that just ended is the input that took the
+        # previous period's mean speed to this one's (u(k−1) of the controller's window).
+        previous_applied = applied_mean if math.isfinite(applied_mean) else None
+        if not math.isfinite(estimate):
+            self.controller.reset()  # no speed this period: the window would have a hole
+            return False
+        if previous_applied is None:
+            self.controller.reset()  # no applied torque last period: restart the window
+        engaged = self.gate.state in _DESIGNING
+        if not engaged or not math.isfinite(set_speed):
+            self.controller.observe(estimate, previous_applied)
+            self.controller.identify()
+            if not engaged:
+                self.reference.reset(estimate)
+            return False
+        d = self.config.design
+        design = design_alpha(
+            d.alpha_star, d.eta_mps2, d.sigma_mps2, information, d.alpha_max, d.alpha_fallback
+        )
+        self._alpha, self._alpha_bound = design.alpha, design.bound
+        plan = self.reference.plan(set_speed, self.controller.horizon, self._period_s)
+        self._held_nm = self.controller.step(estimate, design.alpha, plan, applied=previous_applied)
+        self.reference.advance(set_speed, self._period_s)
+        return True

@@ -1,0 +1,339 @@
+"""The cruise-control service: a fixed-rate loop over a python-can bus.
+
+Data flows one way (DESIGN.md §1): frames in (a :class:`can.Notifier` thread appends them to
+a queue, stamped with the monotonic clock) → each tick the loop drains the queue into the
+validity layer → :class:`~rpic_can.cruise.CruiseControl` decides → the torque request goes out
+every tick, the status frame at its own rate, telemetry on a side branch that never blocks.
+
+Timing: ticks sit on absolute monotonic deadlines ``start + k · tick`` (no drift). A tick
+that starts late is jitter; one that starts a whole period or more late is an overrun (the
+missed deadlines are skipped, not made up). Lateness beyond ``loop.overrun_fault_s`` latches
+the LOOP_OVERRUN fault. Overruns and jitter go to telemetry and the status frame.
+
+Shutdown: SIGTERM/SIGINT (or :meth:`CruiseService.stop`) ends the loop after the current
+tick; the last torque frame sent is the inactive request; then STOPPING, telemetry flush, and
+the bus closes. An unexpected exception in a tick also sends the inactive request before it
+propagates (the CLI turns it into a non-zero exit, and systemd restarts the service).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import can
+
+from rpic_can.codec import Codec
+from rpic_can.config import ServiceConfig
+from rpic_can.cruise import CruiseControl, TickResult
+from rpic_can.safety import INACTIVE, FaultCode, GateState, TorqueCommand
+from rpic_can.sdnotify import Notifier, watchdog_interval_s
+from rpic_can.telemetry import Telemetry, TelemetryConfig, TickRecord
+from rpic_can.validity import Receiver, ValidityConfig
+
+__all__ = ["CruiseService", "LoopStats", "open_bus", "telemetry_config"]
+
+log = logging.getLogger("rpic_can.service")
+
+TX_FAILURES_FOR_BUS_FAULT = 10
+"""Consecutive failed sends (ticks) after which the bus is treated as faulty."""
+
+
+@dataclass
+class LoopStats:
+    """Timing and bus counters of a running service.
+
+    Attributes:
+        ticks: ticks run.
+        overruns: ticks that started one period or more after their deadline.
+        jitter_s: lateness of every tick start (s), the most recent ``maxlen`` of them.
+        tick_cpu_s: CPU time of each tick's work (s), the most recent ``maxlen`` of them.
+        rx_frames: frames received; tx_frames / tx_errors: frames sent / failed sends.
+    """
+
+    ticks: int = 0
+    overruns: int = 0
+    jitter_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
+    tick_cpu_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
+    rx_frames: int = 0
+    tx_frames: int = 0
+    tx_errors: int = 0
+
+
+def open_bus(config: ServiceConfig) -> can.BusABC:
+    """Open the configured python-can bus (``socketcan``/``can0`` in a vehicle)."""
+    bus = config.bus
+    if bus.interface in ("socketcan", "virtual"):  # socketcan: the bitrate belongs to the link
+        return can.Bus(interface=bus.interface, channel=bus.channel)
+    return can.Bus(interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate)
+
+
+def telemetry_config(config: ServiceConfig) -> TelemetryConfig:
+    t = config.telemetry
+    return TelemetryConfig(
+        save_path=t.save_path,
+        spawn=t.spawn,
+        connect_url=t.connect_url,
+        serve_web=t.serve_web,
+        web_port=t.web_port,
+        decimate=t.decimate,
+    )
+
+
+class _FrameQueue(can.Listener):
+    """Receive side: stamp each frame with the monotonic clock and queue it (never blocks)."""
+
+    def __init__(self, clock: Callable[[], float]) -> None:
+        self.frames: deque[tuple[int, bytes, float]] = deque(maxlen=65_536)
+        self._clock = clock
+        self.errors = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            self.errors += msg.is_error_frame
+            return
+        self.frames.append((msg.arbitration_id, bytes(msg.data), self._clock()))
+
+    def on_error(self, exc: Exception) -> None:
+        self.errors += 1
+
+
+class CruiseService:
+    """The daemon: owns the bus, the loop, the notify socket and telemetry.
+
+    Args:
+        config: validated configuration.
+        bus: an open python-can bus; by default one is opened from ``config.bus``.
+        clock: monotonic clock in seconds (tests may pass a fake).
+        notifier: systemd notify sender (default: from ``$NOTIFY_SOCKET``).
+        telemetry: telemetry sink (default: from ``config.telemetry``).
+        on_tick: called with every tick's result (in the loop thread; keep it cheap).
+    """
+
+    def __init__(
+        self,
+        config: ServiceConfig,
+        bus: can.BusABC | None = None,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        notifier: Notifier | None = None,
+        telemetry: Telemetry | None = None,
+        on_tick: Callable[[TickResult], None] | None = None,
+    ) -> None:
+        self.config = config
+        self._own_bus = bus is None
+        self.bus = bus if bus is not None else open_bus(config)
+        self.clock = clock
+        self.notify = notifier if notifier is not None else Notifier()
+        self.codec = Codec()
+        v = config.validity
+        self.receiver = Receiver(
+            self.codec,
+            ValidityConfig(
+                stale_periods=v.stale_periods,
+                invalid_after=v.invalid_after,
+                valid_after=v.valid_after,
+                bus_silence_s=v.bus_silence_s,
+                min_gnss_fix=v.min_gnss_fix,
+            ),
+        )
+        self.cruise = CruiseControl(config)
+        self.telemetry = (
+            telemetry
+            if telemetry is not None
+            else Telemetry(
+                telemetry_config(config),
+                self.cruise.sensors,
+                u_limits=(config.safety.torque_min_nm, config.safety.torque_max_nm),
+                eta=config.design.eta_mps2,
+            )
+        )
+        self.on_tick = on_tick
+        self.stats = LoopStats()
+        self._queue = _FrameQueue(clock)
+        self._notifier: can.Notifier | None = None
+        self._stop = threading.Event()
+        self._torque_counter = 0
+        self._status_counter = 0
+        self._tx_failures = 0
+        self._last: TickResult | None = None
+        self._status_text = ""
+
+    # ------------------------------------------------------------------ control
+    def stop(self) -> None:
+        """Ask the loop to end after the current tick (safe from a signal handler)."""
+        self._stop.set()
+
+    @property
+    def last_result(self) -> TickResult | None:
+        return self._last
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Run until :meth:`stop` (or for ``duration_s``), then shut down cleanly.
+
+        Raises whatever a tick raised, after sending the inactive request.
+        """
+        tick_s = self.config.loop.tick_s
+        self._notifier = can.Notifier(self.bus, [self._queue], timeout=0.05)
+        watchdog_s = watchdog_interval_s()
+        self.notify.ready(self._describe(GateState.OFF, FaultCode.NONE))
+        log.info(
+            "running on %s %s at %g Hz (control every %g s)",
+            self.config.bus.interface,
+            self.config.bus.channel,
+            self.config.loop.rate_hz,
+            self.config.loop.control_period_s,
+        )
+        start = self.clock()
+        end = start + duration_s if duration_s is not None else math.inf
+        next_watchdog = start
+        k = 0
+        try:
+            while not self._stop.is_set():
+                deadline = start + k * tick_s
+                if deadline >= end:
+                    break
+                now = self._sleep_until(deadline)
+                lateness = now - deadline
+                if lateness >= tick_s:
+                    missed = int(lateness // tick_s)
+                    self.stats.overruns += missed
+                    k += missed
+                    deadline = start + k * tick_s
+                    lateness = now - deadline
+                self.stats.jitter_s.append(lateness)
+                cpu0 = time.thread_time()
+                if lateness > self.config.loop.overrun_fault_s:
+                    self.cruise.force_fault(now, FaultCode.LOOP_OVERRUN)
+                self._tick(now, k, lateness)
+                if watchdog_s is not None and now >= next_watchdog:
+                    self.notify.watchdog()
+                    next_watchdog = now + watchdog_s
+                self.stats.tick_cpu_s.append(time.thread_time() - cpu0)
+                self.stats.ticks += 1
+                k += 1
+        except BaseException:
+            log.exception("internal error in the control loop: sending the inactive request")
+            self._send_torque(INACTIVE)
+            self._shutdown("internal error")
+            raise
+        self._send_torque(INACTIVE)
+        self._shutdown("stopped")
+
+    # ------------------------------------------------------------------ one tick
+    def _tick(self, now: float, k: int, lateness: float) -> None:
+        frames = self._queue.frames
+        for _ in range(len(frames)):
+            arbitration_id, data, stamp = frames.popleft()
+            self.receiver.feed(arbitration_id, data, stamp)
+            self.stats.rx_frames += 1
+        snapshot = self.receiver.evaluate(now)
+        result = self.cruise.tick(snapshot)
+        self._send_torque(result.command)
+        if self._tx_failures >= TX_FAILURES_FOR_BUS_FAULT and result.state is GateState.ENGAGED:
+            self.cruise.force_fault(now, FaultCode.BUS_FAULT)
+        if k % self.config.loop.ticks_per_status == 0:
+            self._send_status(result)
+        if result.transition is not None:
+            t = result.transition
+            log.info("state %s -> %s (%s)", t.from_state.name, t.to_state.name, t.reason.value)
+            self.telemetry.event(k, now, f"{t.from_state.name} -> {t.to_state.name}: {t.reason}")
+        text = self._describe(result.state, result.fault)
+        if text != self._status_text:
+            self._status_text = text
+            self.notify.status(text)
+        self.telemetry.log(self._record(result, lateness))
+        self._last = result
+        if self.on_tick is not None:
+            self.on_tick(result)
+
+    def _describe(self, state: GateState, fault: FaultCode) -> str:
+        return f"state={state.name.lower()} fault={fault.name.lower()}"
+
+    def _record(self, r: TickResult, lateness: float) -> TickRecord:
+        return TickRecord(
+            tick=r.tick,
+            time_s=r.time_s,
+            raw_speeds=r.speeds_mps,
+            trusted=r.trusted,
+            estimate=r.estimate_mps,
+            alpha=r.alpha,
+            alpha_bound=r.alpha_bound,
+            setpoint=r.reference_mps,
+            u_requested=r.command.torque_nm,
+            u_applied=r.applied_nm if math.isfinite(r.applied_nm) else None,
+            state=r.state.name.lower(),
+            fault=None if r.fault is FaultCode.NONE else r.fault.name.lower(),
+            jitter_s=lateness,
+            overruns=self.stats.overruns,
+        )
+
+    # ------------------------------------------------------------------ frames out
+    def _send(self, name: str, signals: dict[str, float | int], counter: int) -> bool:
+        msg = self.codec.encode_message(name, signals, counter)
+        try:
+            self.bus.send(msg, timeout=0.002)
+        except can.CanError as error:
+            self.stats.tx_errors += 1
+            self._tx_failures += 1
+            if self._tx_failures == 1:
+                log.warning("cannot send %s: %s", name, error)
+            return False
+        if self._tx_failures >= TX_FAILURES_FOR_BUS_FAULT:
+            log.info("sending works again after %d failures", self._tx_failures)
+        self._tx_failures = 0
+        self.stats.tx_frames += 1
+        return True
+
+    def _send_torque(self, command: TorqueCommand) -> None:
+        self._send(
+            "TORQUE_REQUEST",
+            {"TORQUE_REQUEST": command.torque_nm, "REQUEST_ACTIVE": int(command.active)},
+            self._torque_counter,
+        )
+        self._torque_counter = (self._torque_counter + 1) % 16
+
+    def _send_status(self, r: TickResult) -> None:
+        self._send(
+            "RPIC_STATUS",
+            {
+                "STATE": int(r.state),
+                "TRUSTED_MASK": r.trusted_mask,
+                "ALPHA": round(min(max(r.alpha, 0.0), 1.0), 4),
+                "FAULT_CODE": int(r.fault),
+                "OVERRUNS": min(self.stats.overruns, 65_535),
+            },
+            self._status_counter,
+        )
+        self._status_counter = (self._status_counter + 1) % 16
+
+    # ------------------------------------------------------------------ helpers
+    def _sleep_until(self, deadline: float) -> float:
+        """Sleep to ``deadline`` (absolute, on :attr:`clock`); wake early only to stop."""
+        while True:
+            now = self.clock()
+            remaining = deadline - now
+            if remaining <= 0.0 or self._stop.is_set():
+                return now
+            time.sleep(min(remaining, 0.05))
+
+    def _shutdown(self, why: str) -> None:
+        self.notify.stopping(f"{why}; {self._status_text}")
+        if self._notifier is not None:
+            self._notifier.stop()
+            self._notifier = None
+        try:
+            self.telemetry.close()
+        except Exception:  # telemetry must never keep the service from stopping
+            log.exception("telemetry did not close cleanly")
+        with contextlib.suppress(NotImplementedError, can.CanError):
+            self.bus.flush_tx_buffer()
+        if self._own_bus:
+            self.bus.shutdown()
+        log.info("%s after %d ticks, %d overruns", why, self.stats.ticks, self.stats.overruns)

@@ -1,0 +1,382 @@
+"""A simulated vehicle ECU on the CAN bus: the car, its sensors, its powertrain and its driver.
+
+:class:`VehicleEcu` is clock-free: :meth:`VehicleEcu.advance` moves the vehicle by a step,
+:meth:`VehicleEcu.frames_due` returns the frames whose DBC cycle time has come (with correct
+alive counters and CRCs, through the project's codec), and :meth:`VehicleEcu.on_torque_request`
+takes the service's torque request. :func:`run_realtime` drives it on a python-can bus at a
+fixed rate; the demo runs it in a thread, the HIL tests as a process (``python -m sim vehicle``).
+
+The driver follows a :class:`DriverScript`: a list of timed events (engage with a set speed,
+set-speed changes, brake, accelerator override, cancel) and road/load changes (a hill, a heavier
+load) that the cruise service is never told about. Before engaging, and whenever the request
+is inactive, the driver drives: a human-like speed keeper with a slow wander, which is what the
+service's controller identifies the car from (DESIGN.md §2b).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import math
+import threading
+import time
+import tomllib
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, TextIO
+
+import can
+import numpy as np
+
+from rpic_can.codec import Codec
+from sim.vehicle_model import LongitudinalVehicle, VehicleParams
+
+__all__ = [
+    "DriverEvent",
+    "DriverScript",
+    "SensorAttack",
+    "SensorNoise",
+    "VehicleEcu",
+    "load_script",
+    "run_realtime",
+]
+
+WHEELS = ("FL", "FR", "RL", "RR")
+REQUEST_TIMEOUT_S = 0.05
+"""A torque request older than this is ignored by the powertrain (5 periods at 100 Hz)."""
+
+
+@dataclass(frozen=True)
+class DriverEvent:
+    """Something that happens at ``time_s`` (s since start).
+
+    Attributes:
+        set_speed_mps: new set speed on the cruise command.
+        engage, resume, cancel: press that button (held ``press_s``).
+        brake_s, accel_s: press the pedal for that many seconds.
+        grade_percent: the road's grade from now on.
+        extra_load_kg: load added to the vehicle from now on (total, not incremental).
+        driver_speed_mps: the speed the driver aims for when driving by hand.
+    """
+
+    time_s: float
+    set_speed_mps: float | None = None
+    engage: bool = False
+    resume: bool = False
+    cancel: bool = False
+    brake_s: float = 0.0
+    accel_s: float = 0.0
+    grade_percent: float | None = None
+    extra_load_kg: float | None = None
+    driver_speed_mps: float | None = None
+
+
+@dataclass(frozen=True)
+class DriverScript:
+    """The run: initial speed, the vehicle, and the timed events."""
+
+    initial_speed_mps: float = 5.0
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    events: tuple[DriverEvent, ...] = ()
+    press_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        times = [e.time_s for e in self.events]
+        if times != sorted(times):
+            raise ValueError("events: must be in time order")
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Measurement noise of the simulated sensors (1-sigma, m/s)."""
+
+    wheel_std_mps: float = 0.05
+    gnss_std_mps: float = 0.1
+    gnss_fix_quality: int = 3
+
+
+@dataclass(frozen=True)
+class SensorAttack:
+    """A compromised sensor: well-formed frames, false values.
+
+    ``kind``: ``bias`` (adds ``magnitude`` m/s), ``ramp`` (adds ``magnitude`` m/s per second
+    since ``start_s``), ``freeze`` (repeats the value at ``start_s``), ``noise`` (adds zero-mean
+    noise of std ``magnitude``), ``scale`` (multiplies by ``magnitude``).
+    """
+
+    sensor: str
+    kind: str
+    magnitude: float
+    start_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.sensor not in (*WHEELS, "GNSS"):
+            raise ValueError(f"sensor: expected one of FL FR RL RR GNSS, got {self.sensor!r}")
+        if self.kind not in ("bias", "ramp", "freeze", "noise", "scale"):
+            raise ValueError(f"kind: expected bias|ramp|freeze|noise|scale, got {self.kind!r}")
+
+
+class VehicleEcu:
+    """The simulated car and everything on its side of the bus."""
+
+    def __init__(
+        self,
+        script: DriverScript,
+        *,
+        codec: Codec | None = None,
+        noise: SensorNoise | None = None,
+        attacks: tuple[SensorAttack, ...] = (),
+        seed: int = 0,
+    ) -> None:
+        self.script = script
+        self.codec = codec if codec is not None else Codec()
+        self.noise = noise if noise is not None else SensorNoise()
+        self.attacks = attacks
+        self.rng = np.random.default_rng(seed)
+        self.vehicle = LongitudinalVehicle(script.vehicle, script.initial_speed_mps)
+        self.time_s = 0.0
+        self.set_speed_mps = script.initial_speed_mps
+        self.driver_speed_mps = script.initial_speed_mps
+        self._next_event = 0
+        self._presses: dict[str, float] = {}  # button/pedal -> released at (s)
+        self._counters: dict[str, int] = {}
+        self._next_due: dict[str, float] = {}
+        self._request: tuple[bool, float, float] = (False, 0.0, -math.inf)  # active, nm, at
+        self._frozen: dict[str, float] = {}
+        self._wander = 0.0
+        self.applied_request = False
+
+    # ---------------------------------------------------------------- inputs
+    def on_torque_request(self, active: bool, torque_nm: float, now_s: float) -> None:
+        """The service's TORQUE_REQUEST, as received at ``now_s``."""
+        self._request = (bool(active), float(torque_nm), float(now_s))
+
+    def on_frame(self, arbitration_id: int, data: bytes, now_s: float) -> None:
+        """Take a frame off the bus; only TORQUE_REQUEST matters to the vehicle."""
+        if arbitration_id != self.codec.spec("TORQUE_REQUEST").frame_id:
+            return
+        try:
+            frame = self.codec.decode(arbitration_id, data)
+        except ValueError:
+            return  # a corrupted request is ignored, as a powertrain would
+        self.on_torque_request(
+            bool(frame.signals["REQUEST_ACTIVE"]), float(frame.signals["TORQUE_REQUEST"]), now_s
+        )
+
+    # ---------------------------------------------------------------- the world
+    def pressed(self, what: str) -> bool:
+        return self._presses.get(what, -math.inf) > self.time_s
+
+    def _apply_events(self) -> None:
+        events = self.script.events
+        while self._next_event < len(events) and events[self._next_event].time_s <= self.time_s:
+            e = events[self._next_event]
+            self._next_event += 1
+            if e.set_speed_mps is not None:
+                self.set_speed_mps = e.set_speed_mps
+            for button in ("engage", "resume", "cancel"):
+                if getattr(e, button):
+                    self._presses[button] = self.time_s + self.script.press_s
+            if e.brake_s > 0:
+                self._presses["brake"] = self.time_s + e.brake_s
+            if e.accel_s > 0:
+                self._presses["accel"] = self.time_s + e.accel_s
+            if e.driver_speed_mps is not None:
+                self.driver_speed_mps = e.driver_speed_mps
+            params = self.vehicle.params
+            if e.grade_percent is not None:
+                params = params.on_grade(e.grade_percent)
+            if e.extra_load_kg is not None:
+                params = replace(params, mass_kg=self.script.vehicle.mass_kg + e.extra_load_kg)
+            self.vehicle.params = params
+
+    def _driver_torque_nm(self) -> float:
+        """A driver keeping ``driver_speed_mps`` by hand, with a slow human wander."""
+        if self.pressed("brake"):
+            return -1500.0
+        self._wander = 0.995 * self._wander + self.rng.normal(0.0, 8.0)
+        target = self.driver_speed_mps
+        if self.pressed("accel"):
+            target = self.vehicle.speed_mps + 3.0
+        p = self.vehicle.params
+        feedforward = p.steady_torque_nm(target)
+        return feedforward + 400.0 * (target - self.vehicle.speed_mps) + self._wander
+
+    def advance(self, dt_s: float) -> None:
+        """Move the world ``dt_s`` seconds: events, driver, powertrain, vehicle."""
+        self._apply_events()
+        active, torque, at = self._request
+        fresh = self.time_s - at <= REQUEST_TIMEOUT_S
+        override = self.pressed("brake") or self.pressed("accel")
+        self.applied_request = active and fresh and not override
+        if self.applied_request:
+            self.driver_speed_mps = self.vehicle.speed_mps  # on disengagement: hold this speed
+        demand = torque if self.applied_request else self._driver_torque_nm()
+        self.vehicle.advance(dt_s, demand)
+        self.time_s += dt_s
+
+    # ---------------------------------------------------------------- sensors
+    def _attacked(self, sensor: str, value: float) -> float:
+        for a in self.attacks:
+            if a.sensor != sensor or self.time_s < a.start_s:
+                continue
+            if a.kind == "bias":
+                value += a.magnitude
+            elif a.kind == "ramp":
+                value += a.magnitude * (self.time_s - a.start_s)
+            elif a.kind == "freeze":
+                value = self._frozen.setdefault(sensor, value)
+            elif a.kind == "noise":
+                value += float(self.rng.normal(0.0, a.magnitude))
+            elif a.kind == "scale":
+                value *= a.magnitude
+        return min(max(value, 0.0), 150.0)
+
+    def _wheel(self, sensor: str) -> float:
+        v = self.vehicle.speed_mps + float(self.rng.normal(0.0, self.noise.wheel_std_mps))
+        return round(self._attacked(sensor, max(v, 0.0)), 2)
+
+    def _signals(self, name: str) -> dict[str, float | int]:
+        if name == "WHEEL_SPEEDS_FRONT":
+            return {"SPEED_FL": self._wheel("FL"), "SPEED_FR": self._wheel("FR")}
+        if name == "WHEEL_SPEEDS_REAR":
+            return {"SPEED_RL": self._wheel("RL"), "SPEED_RR": self._wheel("RR")}
+        if name == "GNSS_SPEED":
+            v = self.vehicle.speed_mps + float(self.rng.normal(0.0, self.noise.gnss_std_mps))
+            return {
+                "GNSS_SPEED": round(self._attacked("GNSS", max(v, 0.0)), 2),
+                "GNSS_SPEED_ACCURACY": round(self.noise.gnss_std_mps, 3),
+                "GNSS_FIX_QUALITY": self.noise.gnss_fix_quality,
+            }
+        if name == "CRUISE_COMMAND":
+            return {
+                "SET_SPEED": round(min(max(self.set_speed_mps, 0.0), 70.0), 2),
+                "ENGAGE": int(self.pressed("engage")),
+                "CANCEL": int(self.pressed("cancel")),
+                "RESUME": int(self.pressed("resume")),
+                "BRAKE_PRESSED": int(self.pressed("brake")),
+                "ACCEL_PRESSED": int(self.pressed("accel")),
+            }
+        if name == "POWERTRAIN_STATUS":
+            return {"APPLIED_TORQUE": round(self.vehicle.torque_nm * 2.0) / 2.0}
+        raise KeyError(name)
+
+    OUTPUTS = (
+        "WHEEL_SPEEDS_FRONT",
+        "WHEEL_SPEEDS_REAR",
+        "GNSS_SPEED",
+        "CRUISE_COMMAND",
+        "POWERTRAIN_STATUS",
+    )
+
+    def frames_due(self, skip: frozenset[str] = frozenset()) -> Iterator[can.Message]:
+        """Frames whose cycle time has come at the current time (counters and CRCs set)."""
+        for name in self.OUTPUTS:
+            spec = self.codec.spec(name)
+            period = spec.period_s
+            due = self._next_due.get(name, 0.0)
+            if self.time_s + 1e-9 < due:
+                continue
+            self._next_due[name] = max(due + period, self.time_s)
+            if name in skip:
+                continue
+            counter = self._counters.get(name, 0)
+            self._counters[name] = (counter + 1) % 16
+            yield self.codec.encode_message(name, self._signals(name), counter)
+
+    def truth(self) -> dict[str, float]:
+        """Ground truth now, for logs and tests."""
+        p = self.vehicle.params
+        active, torque, _ = self._request
+        return {
+            "time_s": self.time_s,
+            "speed_mps": self.vehicle.speed_mps,
+            "applied_nm": self.vehicle.torque_nm,
+            "request_active": float(active),
+            "request_nm": torque,
+            "request_applied": float(self.applied_request),
+            "set_speed_mps": self.set_speed_mps,
+            "grade_percent": 100.0 * math.tan(p.grade_rad),
+            "mass_kg": p.mass_kg,
+        }
+
+
+def run_realtime(
+    ecu: VehicleEcu,
+    bus: can.BusABC,
+    duration_s: float,
+    *,
+    stop: threading.Event | None = None,
+    tick_s: float = 0.01,
+    truth_out: TextIO | None = None,
+    on_truth: Callable[[dict[str, float]], None] | None = None,
+    truth_every: int = 10,
+) -> None:
+    """Drive ``ecu`` on ``bus`` in real time for ``duration_s`` (absolute deadlines)."""
+    stop = stop if stop is not None else threading.Event()
+    listener = _EcuListener(ecu)
+    notifier = can.Notifier(bus, [listener], timeout=0.05)
+    writer: Any = None
+    if truth_out is not None:
+        writer = csv.DictWriter(truth_out, fieldnames=list(ecu.truth()))
+        writer.writeheader()
+    start = time.monotonic()
+    k = 0
+    try:
+        while not stop.is_set() and k * tick_s < duration_s:
+            deadline = start + k * tick_s
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            listener.drain(ecu.time_s)
+            for msg in ecu.frames_due():
+                with contextlib.suppress(can.CanError):
+                    bus.send(msg, timeout=0.01)
+            ecu.advance(tick_s)
+            if k % truth_every == 0:
+                row = ecu.truth()
+                if writer is not None:
+                    writer.writerow(row)
+                if on_truth is not None:
+                    on_truth(row)
+            k += 1
+    finally:
+        notifier.stop()
+
+
+class _EcuListener(can.Listener):
+    def __init__(self, ecu: VehicleEcu) -> None:
+        self.ecu = ecu
+        self._lock = threading.Lock()
+        self._frames: list[tuple[int, bytes]] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        with self._lock:
+            self._frames.append((msg.arbitration_id, bytes(msg.data)))
+
+    def drain(self, now_s: float) -> None:
+        with self._lock:
+            frames, self._frames = self._frames, []
+        for arbitration_id, data in frames:
+            self.ecu.on_frame(arbitration_id, data, now_s)
+
+
+def load_script(path: str | Path) -> DriverScript:
+    """Read a driver script from TOML: ``initial_speed_mps``, ``[vehicle]``, ``[[event]]``."""
+    data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    return script_from_dict(data, str(path))
+
+
+def script_from_dict(data: dict[str, Any], source: str = "<dict>") -> DriverScript:
+    try:
+        vehicle = VehicleParams(**data.get("vehicle", {}))
+        events = tuple(DriverEvent(**e) for e in data.get("event", []))
+        return DriverScript(
+            initial_speed_mps=float(data.get("initial_speed_mps", 5.0)),
+            vehicle=vehicle,
+            events=events,
+            press_s=float(data.get("press_s", 0.3)),
+        )
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{source}: invalid driver script: {error}") from None

@@ -1,0 +1,174 @@
+"""The service's decision logic closed around the simulated car (simulated time, real frames).
+
+Every tick the vehicle ECU's frames go through the codec and the validity layer as bytes, the
+daemon's CruiseControl decides, and its TORQUE_REQUEST frame goes back to the car.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from rpic_can.config import ServiceConfig
+from rpic_can.control import ControlStatus
+from rpic_can.cruise import gate_config
+from rpic_can.safety import FaultCode, GateState
+from sim.closed_loop import SimulatedTick, simulate
+from sim.ecu import DriverEvent, DriverScript, SensorAttack
+
+CONFIG = ServiceConfig()
+TICK = CONFIG.loop.tick_s
+ENGAGE_S = 5.0
+
+DRIVE = DriverScript(
+    initial_speed_mps=5.0,
+    events=(
+        DriverEvent(0.5, driver_speed_mps=9.0),  # the driver drives by hand: identification data
+        DriverEvent(ENGAGE_S, engage=True, set_speed_mps=18.0),
+        DriverEvent(16.0, grade_percent=4.0),  # a hill the service is not told about
+        DriverEvent(24.0, extra_load_kg=600.0),  # and a heavier load
+        DriverEvent(30.0, set_speed_mps=13.0),
+    ),
+)
+WHEELS = frozenset({"WHEEL_SPEEDS_FRONT", "WHEEL_SPEEDS_REAR"})
+
+
+def run(
+    duration_s: float,
+    *,
+    attacks: tuple[SensorAttack, ...] = (),
+    silenced: Callable[[float], frozenset[str]] | None = None,
+    script: DriverScript = DRIVE,
+) -> list[SimulatedTick]:
+    return simulate(CONFIG, script, duration_s, attacks=attacks, silenced=silenced, seed=3)
+
+
+def settled(rows: list[SimulatedTick], after_change_s: float = 3.0) -> np.ndarray:
+    """Engaged ticks at least ``after_change_s`` after engagement or a set-speed change."""
+    keep = np.zeros(len(rows), dtype=bool)
+    since, last_set = -math.inf, math.nan
+    for i, row in enumerate(rows):
+        r = row.result
+        if r.state is not GateState.ENGAGED or r.set_speed_mps != last_set:
+            since, last_set = r.time_s, r.set_speed_mps
+        keep[i] = r.state is GateState.ENGAGED and r.time_s - since >= after_change_s
+    return keep
+
+
+def errors(rows: list[SimulatedTick]) -> np.ndarray:
+    return np.array([row.true_speed_mps - row.result.reference_mps for row in rows])
+
+
+@pytest.fixture(scope="module")
+def drive() -> list[SimulatedTick]:
+    return run(40.0)
+
+
+def test_tracks_the_shaped_reference_through_a_hill_and_a_load(drive: list[SimulatedTick]) -> None:
+    engaged = np.array([row.result.state is GateState.ENGAGED for row in drive])
+    first = int(np.argmax(engaged))
+    assert abs(first * TICK - ENGAGE_S) < 0.2
+    assert engaged[first:].all()  # engaged to the end: no fault, no disengagement
+    keep = settled(drive)
+    e = errors(drive)[keep]
+    # The paper's cruise run settles within ±1 of its set point; a car's sensors are better
+    # (fused noise ≈ 0.02 m/s) and the reference is shaped, so ask for a tenth of the set-speed
+    # change, and a quarter of that as rms.
+    assert np.sqrt(np.mean(e**2)) < 0.25
+    assert np.abs(e).max() < 0.8
+    speeds = np.array([row.true_speed_mps for row in drive])
+    assert abs(speeds[-1] - 13.0) < 0.5
+
+
+def test_requests_stay_in_limits_rate_limited_and_exactly_inactive_otherwise(
+    drive: list[SimulatedTick],
+) -> None:
+    gate = gate_config(CONFIG)
+    previous = None
+    for row in drive:
+        command = row.result.command
+        if row.result.state is GateState.ENGAGED:
+            assert command.active
+            assert gate.torque_min_nm <= command.torque_nm <= gate.torque_max_nm
+            if previous is not None and previous.active:
+                assert abs(command.torque_nm - previous.torque_nm) <= gate.rate_limit_nm + 1e-9
+        else:
+            assert command.active is False and command.torque_nm == 0.0
+        previous = command
+
+
+def test_engagement_starts_from_an_identified_window_and_the_applied_torque(
+    drive: list[SimulatedTick],
+) -> None:
+    engaged = [i for i, row in enumerate(drive) if row.result.state is GateState.ENGAGED]
+    first = engaged[0]
+    applied = drive[first].result.applied_nm
+    assert drive[first].result.command.torque_nm == pytest.approx(applied, abs=0.5)
+    first_design = next(row.result for row in drive[first:] if row.result.designed)
+    assert first_design.controller_status in (ControlStatus.DESIGNED, ControlStatus.PRIOR)
+    assert not any(row.result.controller_status is ControlStatus.EXCITING for row in drive[first:])
+
+
+def test_a_stopped_sensor_leaves_the_fusion_and_control_continues() -> None:
+    def front_stopped(t: float) -> frozenset[str]:
+        return frozenset({"WHEEL_SPEEDS_FRONT"}) if t >= 12.0 else frozenset()
+
+    rows = run(22.0, silenced=front_stopped)
+    late = [row.result for row in rows if row.result.time_s >= 12.5]
+    assert all(math.isnan(r.speeds_mps[0]) and math.isnan(r.speeds_mps[1]) for r in late)
+    assert not any(r.trusted[0] or r.trusted[1] for r in late)
+    assert all(r.state is GateState.ENGAGED for r in late)  # RL, RR, GNSS: still 3 sensors
+    e = errors(rows)[settled(rows)]
+    assert np.sqrt(np.mean(e**2)) < 0.25
+
+
+def test_too_few_sensors_disengage_on_the_tick_of_the_verdict() -> None:
+    def wheels_stopped(t: float) -> frozenset[str]:
+        return WHEELS if t >= 12.0 else frozenset()
+
+    rows = run(13.5, silenced=wheels_stopped)
+    valid = [sum(not math.isnan(s) for s in row.result.speeds_mps) for row in rows]
+    verdict = next(i for i, n in enumerate(valid) if i * TICK > 12.0 and n < 3)
+    assert rows[verdict - 1].result.state is GateState.ENGAGED
+    assert rows[verdict].result.state is GateState.FAULT
+    assert rows[verdict].result.fault is FaultCode.TOO_FEW_SPEED_SENSORS
+    assert not rows[verdict].result.command.active
+    # Wheel frames are stale after 10 periods of 10 ms: inactive within that plus one tick.
+    assert verdict * TICK - 12.0 <= 10 * 0.01 + TICK + 1e-9
+    assert all(not row.result.command.active for row in rows[verdict:])
+
+
+def test_brake_gives_the_inactive_request_on_the_next_tick() -> None:
+    script = DriverScript(
+        initial_speed_mps=DRIVE.initial_speed_mps,
+        events=(*DRIVE.events[:2], DriverEvent(10.0, brake_s=1.0)),
+    )
+    rows = run(11.0, script=script)
+    # The ECU sends CRUISE_COMMAND every 50 ms: the brake bit is on the bus by 10.05 s.
+    after = [row for row in rows if row.result.time_s >= 10.0]
+    first_inactive = next(row.result for row in after if not row.result.command.active)
+    assert first_inactive.time_s <= 10.0 + 0.05 + TICK + 1e-9
+    assert first_inactive.state is GateState.STANDBY
+
+
+@pytest.mark.parametrize(
+    ("attack", "index"),
+    [
+        (SensorAttack("FL", "bias", 2.0, start_s=8.0), 0),
+        (SensorAttack("GNSS", "ramp", 0.5, 8.0), 4),
+    ],
+)
+def test_a_compromised_sensor_is_excluded_and_tracking_holds(
+    attack: SensorAttack, index: int
+) -> None:
+    rows = run(24.0, attacks=(attack,))
+    # From 2 s after the attack starts (a ramp needs time to stand out of the noise).
+    late = [row.result for row in rows if row.result.time_s >= 10.0]
+    trusted_share = np.mean([r.trusted[index] for r in late])
+    assert trusted_share < 0.05
+    assert all(r.state is GateState.ENGAGED for r in late)
+    e = errors(rows)[settled(rows)]
+    assert np.sqrt(np.mean(e**2)) < 0.25
