@@ -5,15 +5,15 @@ a :class:`~rpic_can.telemetry.TickRecord` and hands it to :class:`~rpic_can.tele
 Modes are interleaved in rounds in one process, so the ratios compare like with like:
 
 * ``body``: time of the loop body measured in the loop thread (includes any wait for the GIL
-  held by the telemetry thread) — mean and p99 per tick;
+  held by the telemetry thread) — median and p99 per tick;
 * ``cpu``: process CPU time per tick (loop thread + telemetry thread + rerun's own threads);
-* ``late``: tick start lateness against the absolute deadline — p99 and max.
+* ``late``: tick start lateness against the absolute deadline — median and p99.
 
 The target is under 10 % overhead at 100 Hz: ``cpu`` per tick over the 10 ms tick period and
 ``body`` ratio. A second phase logs for ``--rss-seconds`` to an unreachable viewer and prints
 the resident memory over time (it must stay flat).
 
-Run: ``.venv/bin/python benchmarks/bench_telemetry.py [--seconds 5] [--rounds 2]
+Run: ``.venv/bin/python benchmarks/bench_telemetry.py [--seconds 1] [--rounds 10]
 [--rss-seconds 60]``.
 """
 
@@ -60,7 +60,7 @@ def run(telemetry: Telemetry, seconds: float, seed: int) -> dict[str, float]:
     rng = np.random.default_rng(seed)
     controller = ParameterInvariantController(u_min=-1.0, u_max=5.0)
     x = 5.0
-    n = int(seconds / PERIOD_S)
+    n = max(1, int(seconds / PERIOD_S))
     body = np.empty(n)
     late = np.empty(n)
     cpu0 = time.process_time()
@@ -101,9 +101,10 @@ def run(telemetry: Telemetry, seconds: float, seed: int) -> dict[str, float]:
         body[k] = time.perf_counter() - start
     cpu = time.process_time() - cpu0
     return {
-        "body_mean_us": 1e6 * float(body.mean()),
+        "body_median_us": 1e6 * float(np.median(body)),
         "body_p99_us": 1e6 * float(np.percentile(body, 99)),
         "cpu_per_tick_us": 1e6 * cpu / n,
+        "late_median_us": 1e6 * float(np.median(late)),
         "late_p99_us": 1e6 * float(np.percentile(late, 99)),
         "late_max_us": 1e6 * float(late.max()),
         "dropped": float(telemetry.dropped),
@@ -112,8 +113,8 @@ def run(telemetry: Telemetry, seconds: float, seed: int) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=5.0, help="per mode and round (s)")
-    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--seconds", type=float, default=1.0, help="per mode and round (s)")
+    parser.add_argument("--rounds", type=int, default=10)
     parser.add_argument("--rss-seconds", type=float, default=60.0, help="0 to skip (s)")
     args = parser.parse_args(argv)
 
@@ -140,23 +141,24 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.rounds} rounds × {args.seconds:.0f} s per mode (medians)"
     )
     header = (
-        f"{'mode':<20}{'body mean':>11}{'body p99':>10}{'cpu/tick':>10}"
-        f"{'late p99':>10}{'late max':>10}{'body ×':>8}{'cpu ×':>7}{'cpu % of 10 ms':>16}"
+        f"{'mode':<20}{'body p50':>10}{'body p99':>10}{'cpu/tick':>10}"
+        f"{'late p50':>10}{'late p99':>10}{'body ×':>8}{'cpu ×':>7}{'cpu % of 10 ms':>16}"
     )
     print(header)
-    base_body, base_cpu = med("off", "body_mean_us"), med("off", "cpu_per_tick_us")
+    base_body, base_cpu = med("off", "body_median_us"), med("off", "cpu_per_tick_us")
     for mode in modes:
-        body, cpu = med(mode, "body_mean_us"), med(mode, "cpu_per_tick_us")
+        body, cpu = med(mode, "body_median_us"), med(mode, "cpu_per_tick_us")
         print(
-            f"{mode:<20}{body:>9.0f}µs{med(mode, 'body_p99_us'):>8.0f}µs{cpu:>8.0f}µs"
-            f"{med(mode, 'late_p99_us'):>8.0f}µs{med(mode, 'late_max_us'):>8.0f}µs"
+            f"{mode:<20}{body:>8.0f}µs{med(mode, 'body_p99_us'):>8.0f}µs{cpu:>8.0f}µs"
+            f"{med(mode, 'late_median_us'):>8.0f}µs{med(mode, 'late_p99_us'):>8.0f}µs"
             f"{body / base_body:>8.2f}{cpu / base_cpu:>7.2f}"
             f"{100 * (cpu - base_cpu) / (1e6 * PERIOD_S):>15.1f}%"
         )
         if any(r["dropped"] for r in results[mode]):
             print(f"  {mode}: dropped {sum(r['dropped'] for r in results[mode]):.0f} records")
     print("'cpu % of 10 ms': extra CPU (all threads) per tick over the off mode, as a share of the")
-    print("tick period; target < 10 %. 'body ×': loop-thread time per tick relative to off.")
+    print("tick period; target < 10 %. 'body ×': median loop-thread time per tick relative to off.")
+    print("'late': tick start lateness; on a shared machine it is dominated by other processes.")
 
     if args.rss_seconds > 0:
         print(f"\nRSS with an unreachable viewer, {args.rss_seconds:.0f} s of 100 Hz records:")
@@ -164,9 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         samples: list[tuple[float, float]] = []
         with Telemetry(cfg, SENSORS, u_limits=(-1.0, 5.0), eta=1.0) as telemetry:
             start = time.monotonic()
-            step = 10.0
-            while (elapsed := time.monotonic() - start) < args.rss_seconds:
-                run(telemetry, min(step, args.rss_seconds - elapsed), seed=int(elapsed))
+            for i in range(max(1, round(args.rss_seconds / 10.0))):
+                run(telemetry, 10.0, seed=i)
                 samples.append((time.monotonic() - start, rss_mib()))
             written = telemetry.written
         for t, rss in samples:

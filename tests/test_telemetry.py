@@ -10,6 +10,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.request
 import warnings
 from collections import defaultdict
 from pathlib import Path
@@ -406,3 +407,18 @@ def test_viewer_that_starts_later_gets_the_data_from_then_on(tmp_path: Path) -> 
     data = read_rrd(received)
     assert data["/speed/estimate"]["tick"] == list(range(20, 40))
     np.testing.assert_array_equal(scalars(data["/alpha/used"]), [r.alpha for r in records[20:]])
+
+
+def test_serve_web_hosts_grpc_and_web_viewer(tmp_path: Path) -> None:
+    grpc_port, web_port = _free_port(), _free_port()
+    cfg = TelemetryConfig(serve_web=True, grpc_port=grpc_port, web_port=web_port)
+    with Telemetry(cfg, SENSORS) as telemetry:
+        for rec in cruise_attack(10, seed=4):
+            telemetry.log(rec)
+        assert f":{grpc_port}" in telemetry.urls["grpc"]
+        assert telemetry.urls["web"].startswith(f"http://127.0.0.1:{web_port}/?url=")
+        _wait_for_port(grpc_port, 5.0)
+        _wait_for_port(web_port, 5.0)
+        with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=5) as page:
+            assert page.status == 200
+            assert b"rerun" in page.read().lower()
