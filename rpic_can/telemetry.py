@@ -47,7 +47,9 @@ from __future__ import annotations
 
 import logging
 import math
+import shutil
 import socket
+import sys
 import threading
 import time
 import uuid
@@ -288,6 +290,14 @@ def _reachable(host: str, port: int, timeout_s: float) -> bool:
         return False
 
 
+def _viewer_executable() -> str | None:
+    """The ``rerun`` viewer on PATH, else the one installed next to this Python (a venv)."""
+    if shutil.which("rerun") is not None:
+        return None  # let rerun find it
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.is_file() else None
+
+
 def _drop_stream(stream: Any) -> None:
     try:
         stream.disconnect()
@@ -475,7 +485,8 @@ class Telemetry:
 
     @property
     def written(self) -> int:
-        """Tick records handed to rerun so far."""
+        """Tick records taken off the queue and processed so far (sent to every connected
+        sink; when none is connected, such as a viewer not yet up, they are dropped)."""
         return self._written
 
     def log(self, record: TickRecord) -> None:
@@ -487,7 +498,7 @@ class Telemetry:
                 return
             item = (record, time.time_ns())
         except Exception:  # a malformed record must not reach the loop
-            self._invalid += 1
+            self._count_invalid()
             return
         self._put(item)
 
@@ -504,9 +515,13 @@ class Telemetry:
                 lvl = "info"
             item = _Event(int(tick), float(time_s), str(text), lvl, time.time_ns())
         except Exception:
-            self._invalid += 1
+            self._count_invalid()
             return
         self._put(item)
+
+    def _count_invalid(self) -> None:
+        with self._lock:  # counted from the caller's thread and the background thread
+            self._invalid += 1
 
     def _put(self, item: _Item) -> None:
         with self._lock:
@@ -592,8 +607,12 @@ class Telemetry:
             try:
                 # A stream is needed only to call spawn; the viewer connection is gated below.
                 probe = rr.RecordingStream(APPLICATION_ID, recording_id=self._recording_id)
-                probe.spawn(
-                    port=cfg.spawn_port, connect=False, memory_limit=cfg.viewer_memory_limit
+                rr.spawn(
+                    port=cfg.spawn_port,
+                    connect=False,
+                    memory_limit=cfg.viewer_memory_limit,
+                    executable_path=_viewer_executable(),
+                    recording=probe,
                 )
             except Exception as exc:
                 raise RuntimeError(f"spawn: could not start a rerun viewer: {exc}") from exc
@@ -746,7 +765,7 @@ class Telemetry:
             if isinstance(rec, TickRecord) and len(rec.raw_speeds) == n and len(rec.trusted) == n:
                 records.append(item)
             else:
-                self._invalid += 1
+                self._count_invalid()
         streams = self._streams()
         self._written += len(records)
         if not streams:
