@@ -281,6 +281,16 @@ def _host_port(url: str) -> tuple[str, int]:
     return parts.hostname, port
 
 
+def _check_bindable(name: str, port: int) -> None:
+    """Raise RuntimeError naming ``name`` when TCP ``port`` cannot be bound on all interfaces."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind(("0.0.0.0", port))  # the served viewer binds all interfaces
+        except OSError as exc:
+            raise RuntimeError(f"{name}: cannot serve on port {port}: {exc}") from exc
+
+
 def _reachable(host: str, port: int, timeout_s: float) -> bool:
     """True when something accepts TCP connections on ``host:port`` within ``timeout_s``."""
     try:
@@ -452,7 +462,12 @@ class Telemetry:
         """Where to look: ``"grpc"`` / ``"web"`` URLs of served viewers, ``"file"`` path."""
         if not self._active:
             return
-        self._open()
+        try:
+            self._open()
+        except BaseException:
+            for stream in self._streams():
+                _drop_stream(stream)
+            raise
         self._thread = threading.Thread(target=self._run, name="rpic_can-telemetry", daemon=True)
         self._thread.start()
 
@@ -588,11 +603,13 @@ class Telemetry:
             sinks.append(rr.FileSink(cfg.save_path, write_footer=cfg.file_footer))
             self.urls["file"] = str(cfg.save_path)
         if cfg.serve_web:
+            # rerun 0.41 does not report a gRPC port in use (its server thread just stops).
+            _check_bindable("grpc_port", cfg.grpc_port)
             server = rr.GrpcServerSink(
                 port=cfg.grpc_port, server_memory_limit=cfg.server_memory_limit
             )
             sinks.append(server)
-            self.urls["grpc"] = server.uri
+            self.urls["grpc"] = server.uri.replace("://0.0.0.0:", "://127.0.0.1:")
         if sinks:
             self._local = self._new_stream(sinks, "save_path/serve_web")
         if cfg.serve_web:

@@ -422,3 +422,12 @@ def test_serve_web_hosts_grpc_and_web_viewer(tmp_path: Path) -> None:
         with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=5) as page:
             assert page.status == 200
             assert b"rerun" in page.read().lower()
+
+
+def test_serve_web_on_a_port_in_use_raises_naming_it(tmp_path: Path) -> None:
+    with socket.socket() as busy:
+        busy.bind(("0.0.0.0", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        with pytest.raises(RuntimeError, match="grpc_port"):
+            Telemetry(TelemetryConfig(serve_web=True, grpc_port=port), SENSORS)
