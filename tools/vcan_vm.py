@@ -24,7 +24,7 @@ Exit codes of ``run`` (besides the guest command's own, which is passed through)
     121  the VM stopped before the guest script started (boot failure)
     122  the guest booted but could not bring up the vcan interface(s)
     123  the guest script had not started within --boot-timeout seconds (boot hang)
-    124  the guest command had not finished within --timeout seconds
+    124  the guest command had not finished within --timeout seconds (counted from boot)
     125  the guest command started but no exit code came back (the VM died under it)
 
 Every run ends with one line on stderr starting ``vcan_vm:`` that states which case it was, so a
@@ -516,7 +516,7 @@ def run_in_vm(command: Sequence[str], assets: KernelAssets, options: RunOptions)
             if not (run_dir / "booted").exists() and elapsed > options.boot_timeout_s:
                 outcome = EXIT_BOOT_TIMEOUT
                 break
-            if elapsed > options.timeout_s:
+            if "booted" in seen and elapsed - seen["booted"] > options.timeout_s:
                 outcome = EXIT_COMMAND_TIMEOUT
                 break
             time.sleep(0.2)
@@ -542,7 +542,8 @@ def run_in_vm(command: Sequence[str], assets: KernelAssets, options: RunOptions)
             _log(f"console tail:\n{_tail(console)}")
             return EXIT_BOOT_TIMEOUT
         if outcome == EXIT_COMMAND_TIMEOUT:
-            _log(f"COMMAND TIMEOUT after {options.timeout_s:.0f} s ({summary})")
+            _log(f"COMMAND TIMEOUT: not finished {options.timeout_s:.0f} s after boot ({summary})")
+            _log(f"its output so far was relayed above; console tail:\n{_tail(console, 10)}")
             return EXIT_COMMAND_TIMEOUT
         if not booted:
             _log(f"BOOT FAILURE: the VM stopped (vng exit {proc.returncode}) before the guest")
