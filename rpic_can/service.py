@@ -37,7 +37,7 @@ from rpic_can.sdnotify import Notifier, watchdog_interval_s
 from rpic_can.telemetry import Telemetry, TelemetryConfig, TickRecord
 from rpic_can.validity import Receiver, ValidityConfig
 
-__all__ = ["CruiseService", "LoopStats", "open_bus", "telemetry_config"]
+__all__ = ["BusOpenError", "CruiseService", "LoopStats", "open_bus", "telemetry_config"]
 
 log = logging.getLogger("rpic_can.service")
 
@@ -66,12 +66,22 @@ class LoopStats:
     tx_errors: int = 0
 
 
+class BusOpenError(OSError):
+    """The configured CAN bus could not be opened; the message names interface and channel."""
+
+
 def open_bus(config: ServiceConfig) -> can.BusABC:
     """Open the configured python-can bus (``socketcan``/``can0`` in a vehicle)."""
     bus = config.bus
-    if bus.interface in ("socketcan", "virtual"):  # socketcan: the bitrate belongs to the link
-        return can.Bus(interface=bus.interface, channel=bus.channel)
-    return can.Bus(interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate)
+    try:
+        if bus.interface in ("socketcan", "virtual"):  # socketcan: the link owns the bitrate
+            return can.Bus(interface=bus.interface, channel=bus.channel)
+        return can.Bus(interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate)
+    except (OSError, can.CanError, ValueError) as error:
+        raise BusOpenError(
+            f"cannot open the CAN bus (interface {bus.interface!r}, channel {bus.channel!r}): "
+            f"{error}"
+        ) from error
 
 
 def telemetry_config(config: ServiceConfig) -> TelemetryConfig:
