@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import sys
 import threading
 import time
 from collections import deque
@@ -40,6 +41,9 @@ from rpic_can.validity import Receiver, ValidityConfig
 __all__ = ["BusOpenError", "CruiseService", "LoopStats", "open_bus", "telemetry_config"]
 
 log = logging.getLogger("rpic_can.service")
+
+GIL_SWITCH_INTERVAL_S = 0.0005
+"""How long another Python thread may hold the GIL while the loop waits (s)."""
 
 TX_FAILURES_FOR_BUS_FAULT = 10
 """Consecutive failed sends (ticks) after which the bus is treated as faulty."""
@@ -190,6 +194,16 @@ class CruiseService:
         Raises whatever a tick raised, after sending the inactive request.
         """
         tick_s = self.config.loop.tick_s
+        # The receive and telemetry threads share the GIL with the loop; by default a waiting
+        # thread gets it only after 5 ms. A short interval bounds how late a tick can start.
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch_interval, GIL_SWITCH_INTERVAL_S))
+        try:
+            self._run(tick_s, duration_s)
+        finally:
+            sys.setswitchinterval(switch_interval)
+
+    def _run(self, tick_s: float, duration_s: float | None) -> None:
         self._notifier = can.Notifier(self.bus, [self._queue], timeout=0.05)
         watchdog_s = watchdog_interval_s()
         self.notify.ready(self._describe(GateState.OFF, FaultCode.NONE))
