@@ -621,7 +621,12 @@ def main(argv: Sequence[str] | None = None, stdout: TextIO = sys.stdout) -> int:
             verdict = "host has an up" if ok else "host has no up"
             print(f"{verdict} {args.channel}{'' if ok else ': the VM is needed'}", file=stdout)
             return 0 if ok else 1
-        assets = prepare_assets(cache_dir(), refresh=getattr(args, "refresh", False))
+        try:
+            assets = prepare_assets(cache_dir(), refresh=getattr(args, "refresh", False))
+        except OSError as exc:
+            raise VmError(
+                f"cache {cache_dir()} (set {CACHE_ENV} to move it): {exc}", EXIT_ASSETS
+            ) from exc
         if args.action == "prepare":
             print(assets.to_json(), file=stdout)
             return 0
