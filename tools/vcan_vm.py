@@ -18,7 +18,8 @@ output going to a file in a run directory shared writable with the guest (``--rw
 finally writes the command's exit code there. The host relays that file while the VM runs and
 takes the exit code from it: vng's own exit status is not used, it is unreliable without KVM.
 
-Exit codes of ``run`` (besides the guest command's own, which is passed through):
+Exit codes of ``run`` (besides the guest command's own, which is passed through; 126 when the
+guest cannot enter the repository directory, 127 when the command is not found):
 
     120  assets or host tools unavailable (kernel package, qemu, vng, ...): nothing was booted
     121  the VM stopped before the guest script started (boot failure)
