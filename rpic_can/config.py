@@ -12,8 +12,16 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
+from rpic_can.telemetry import ENTITY_GROUPS
 from rpic_can.validity import SPEED_SENSORS
 
 __all__ = [
@@ -189,12 +197,32 @@ class ValidityThresholds(_Section):
 
 
 class TelemetrySinkConfig(_Section):
-    save_path: Path | None = None
-    spawn: bool = False
-    connect_url: str | None = None
-    serve_web: bool = False
+    """rerun sinks (see docs/telemetry.md); several may be on at once."""
+
+    save_path: Path | None = Field(None, description="record to this .rrd file")
+    spawn: bool = Field(False, description="spawn a local viewer")
+    connect_url: str | None = Field(None, description="gRPC URL of a running viewer")
+    serve_web: bool = Field(False, description="serve a web viewer")
     web_port: int = Field(9090, gt=0, lt=65536)
-    decimate: int = Field(1, ge=1, le=1000)
+    grpc_port: int = Field(9876, gt=0, lt=65536, description="gRPC port served for serve_web")
+    decimate: int = Field(1, ge=1, le=1000, description="log every n-th tick")
+    entity_decimate: dict[str, int] = Field(
+        default_factory=dict, description="extra decimation per entity group"
+    )
+    file_footer: bool = Field(
+        False, description="write the .rrd manifest (costs memory that grows with the drive)"
+    )
+
+    @field_validator("entity_decimate")
+    @classmethod
+    def _known_groups(cls, value: dict[str, int]) -> dict[str, int]:
+        unknown = sorted(set(value) - set(ENTITY_GROUPS))
+        if unknown:
+            raise ValueError(f"unknown entity groups {unknown}; known: {sorted(ENTITY_GROUPS)}")
+        bad = {k: n for k, n in value.items() if n < 1}
+        if bad:
+            raise ValueError(f"decimation must be >= 1, got {bad}")
+        return value
 
 
 class ServiceConfig(_Section):

@@ -96,7 +96,10 @@ def telemetry_config(config: ServiceConfig) -> TelemetryConfig:
         connect_url=t.connect_url,
         serve_web=t.serve_web,
         web_port=t.web_port,
+        grpc_port=t.grpc_port,
         decimate=t.decimate,
+        entity_decimate=dict(t.entity_decimate),
+        file_footer=t.file_footer,
     )
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable, Sequence
 
-from sim import cmd_monte_carlo, cmd_run
+from sim import cmd_monte_carlo, cmd_run, cmd_vehicle
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
@@ -19,6 +19,7 @@ __all__ = ["COMMANDS", "build_parser", "main"]
 COMMANDS: tuple[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None], ...] = (
     cmd_run.register,
     cmd_monte_carlo.register,
+    cmd_vehicle.register,
 )
 
 
@@ -26,7 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The parser with every registered subcommand."""
     parser = argparse.ArgumentParser(
         prog="python -m sim",
-        description="Simulate the paper's Section 5 scenarios and compare methods.",
+        description="Simulate the paper's Section 5, compare methods, run the vehicle ECU.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
     for register in COMMANDS:

@@ -103,7 +103,7 @@ def run_demo(
     rrd = out_dir / "demo.rrd" if record else None
     config = ServiceConfig.model_validate(
         {"bus": {"interface": "virtual", "channel": channel}}
-    ).model_copy(update={"telemetry": TelemetrySinkConfig(save_path=rrd)})
+    ).model_copy(update={"telemetry": TelemetrySinkConfig(save_path=rrd, file_footer=True)})
     ecu = VehicleEcu(demo_script(), attacks=attacks, seed=seed)
     ecu_bus = can.Bus(interface="virtual", channel=channel)
     service_bus = can.Bus(interface="virtual", channel=channel)

@@ -41,6 +41,7 @@ def test_example_config_passes_and_matches_the_defaults() -> None:
         ),
         ({"validity": {"invalid_after": 0}}, "validity.invalid_after", "greater than or equal"),
         ({"telemetry": {"web_port": 70000}}, "telemetry.web_port", "less than 65536"),
+        ({"telemetry": {"entity_decimate": {"speeds": 2}}}, "telemetry.entity_decimate", "unknown"),
     ],
 )
 def test_bad_values_are_named(document: dict[str, object], path: str, reason: str) -> None:

@@ -1,0 +1,72 @@
+"""``python -m sim vehicle``: the simulated vehicle ECU as its own process on a CAN bus.
+
+Sends the wheel-speed, GNSS, cruise-command and powertrain frames at their DBC cycle times
+(correct counters and CRCs), applies the torque requests it receives (saturated; zero from the
+service on an inactive request, the driver's own torque instead), follows a driver script, and
+writes the ground truth to a CSV for the test to compare. Stops after ``--duration`` seconds or
+on SIGTERM/SIGINT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import can
+
+from sim.demo import demo_script, parse_attack
+from sim.ecu import SensorNoise, VehicleEcu, load_script, run_realtime
+
+__all__ = ["register", "run"]
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``vehicle`` subcommand."""
+    p = sub.add_parser("vehicle", help="run the simulated vehicle ECU on a CAN bus in real time")
+    p.add_argument("--channel", default="vcan0")
+    p.add_argument("--interface", default="socketcan", help="python-can interface")
+    p.add_argument(
+        "--script", type=Path, default=None, help="driver script (TOML); default: the demo's"
+    )
+    p.add_argument("--duration", type=float, default=60.0, help="seconds")
+    p.add_argument(
+        "--tick", type=float, default=0.01, help="world step and frame-scheduling period, s"
+    )
+    p.add_argument("--truth", type=Path, default=None, help="write ground truth (CSV) here")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--attack",
+        action="append",
+        default=[],
+        metavar="SENSOR:KIND:MAG",
+        help="a compromised sensor inside the ECU (from t=0), e.g. FL:bias:2",
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        script = load_script(args.script) if args.script is not None else demo_script()
+        attacks = tuple(parse_attack(a, start_s=0.0) for a in args.attack)
+    except (OSError, ValueError) as error:
+        print(f"vehicle: {error}", file=sys.stderr)
+        return 2
+    bus = can.Bus(interface=args.interface, channel=args.channel)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    ecu = VehicleEcu(script, noise=SensorNoise(), attacks=attacks, seed=args.seed)
+    print(f"vehicle: running on {args.interface} {args.channel}", flush=True)
+    try:
+        if args.truth is not None:
+            with args.truth.open("w", newline="", encoding="utf-8") as out:
+                run_realtime(ecu, bus, args.duration, stop=stop, tick_s=args.tick, truth_out=out)
+        else:
+            run_realtime(ecu, bus, args.duration, stop=stop, tick_s=args.tick)
+    finally:
+        bus.shutdown()
+    print("vehicle: stopped", flush=True)
+    return 0
