@@ -8,7 +8,13 @@ name          fusion                  controller
 ``mean``      least squares, all      parameter-invariant, α from Prop. 3
 ``median``    weighted median         parameter-invariant, α from Prop. 3
 ``pi``        paper rule (Prop. 1)    PI with anti-windup, fixed gains
+``rpic-fwd``  paper rule (Prop. 1)    parameter-invariant, forward fit, sign of b
 ============  ======================  ==========================================
+
+``rpic-fwd`` is not the paper's: the controller fits the plant ``x(n+1) = a x(n) + b u(n) + μ``
+instead of the inverse regression and rejects fits with ``b < 0`` (the core's
+``identification="forward"``, ``input_gain_sign=+1``) — against the inverse fit's drift of
+``θ₁`` to 0 on closed-loop data.
 
 So resilience (fusion) and parameter invariance (controller) can each be seen on their own.
 """
@@ -35,7 +41,7 @@ from sim.baselines import (
 )
 from sim.scenarios import Scenario
 
-MethodName = Literal["rpic", "rpic-chi2", "mean", "median", "pi"]
+MethodName = Literal["rpic", "rpic-chi2", "mean", "median", "pi", "rpic-fwd"]
 FusionRule = Literal["paper", "chi2", "mean", "median"]
 METHOD_NAMES: tuple[str, ...] = get_args(MethodName)
 
@@ -79,6 +85,7 @@ class Method:
             "mean": "mean",
             "median": "median",
             "pi": "paper",
+            "rpic-fwd": "paper",
         }[name]  # type: ignore[assignment]
         plant = scenario.plant
         self._pic: ParameterInvariantController | None = None
@@ -86,11 +93,14 @@ class Method:
         if name == "pi":
             self._pi = PIController(pi_gains, u_min=plant.u_min, u_max=plant.u_max)
         else:
+            forward = name == "rpic-fwd"
             self._pic = ParameterInvariantController(
                 window=scenario.window,
                 horizon=scenario.horizon,
                 u_min=plant.u_min,
                 u_max=plant.u_max,
+                identification="forward" if forward else "inverse",
+                input_gain_sign=1 if forward else None,
             )
 
     def fuse(self, y: FloatArray, c: FloatArray) -> FusedState:
