@@ -138,3 +138,12 @@ def test_same_seed_same_run_and_methods_share_the_noise() -> None:
     c = simulate(sc, "mean", 7)
     # the first reading is taken before any control acts: identical for every method
     np.testing.assert_array_equal(a.y[0], c.y[0])
+
+
+def test_forward_fit_variant_removes_most_of_the_cruise_lag() -> None:
+    # not the paper's controller: the core's forward identification with the sign of b known
+    rpic = np.median([m.rms_error for m in _metrics("cruise", "rpic", 10)])
+    forward = _metrics("cruise", "rpic-fwd", 10)
+    assert np.median([m.rms_error for m in forward]) < 0.6 * rpic
+    steps = sum(m.divergence_steps for m in forward)
+    assert sum(m.divergence_count for m in forward) / steps <= 0.1
