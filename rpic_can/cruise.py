@@ -38,9 +38,9 @@ from rpic_can.safety import (
     TorqueCommand,
     Transition,
 )
-from rpic_can.validity import ReceiveSnapshot
+from rpic_can.validity import ReceiveSnapshot, ValidityConfig
 
-__all__ = ["CruiseControl", "TickResult", "gate_config"]
+__all__ = ["CruiseControl", "TickResult", "gate_config", "validity_config"]
 
 _DESIGNING = (GateState.ENGAGED,)
 
@@ -94,6 +94,18 @@ class TickResult:
     def trusted_mask(self) -> int:
         """The trusted sensors as status-frame bits (bit i = ``sensors[i]``)."""
         return sum(1 << i for i, t in enumerate(self.trusted) if t)
+
+
+def validity_config(config: ServiceConfig) -> ValidityConfig:
+    """The receive-validity thresholds from the service configuration."""
+    v = config.validity
+    return ValidityConfig(
+        stale_periods=v.stale_periods,
+        invalid_after=v.invalid_after,
+        valid_after=v.valid_after,
+        bus_silence_s=v.bus_silence_s,
+        min_gnss_fix=v.min_gnss_fix,
+    )
 
 
 def gate_config(config: ServiceConfig) -> GateConfig:

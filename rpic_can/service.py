@@ -32,11 +32,11 @@ import can
 
 from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
-from rpic_can.cruise import CruiseControl, TickResult
+from rpic_can.cruise import CruiseControl, TickResult, validity_config
 from rpic_can.safety import INACTIVE, FaultCode, GateState, TorqueCommand
 from rpic_can.sdnotify import Notifier, watchdog_interval_s
 from rpic_can.telemetry import Telemetry, TelemetryConfig, TickRecord
-from rpic_can.validity import Receiver, ValidityConfig
+from rpic_can.validity import Receiver
 
 __all__ = ["BusOpenError", "CruiseService", "LoopStats", "open_bus", "telemetry_config"]
 
@@ -149,17 +149,7 @@ class CruiseService:
         self.clock = clock
         self.notify = notifier if notifier is not None else Notifier()
         self.codec = Codec()
-        v = config.validity
-        self.receiver = Receiver(
-            self.codec,
-            ValidityConfig(
-                stale_periods=v.stale_periods,
-                invalid_after=v.invalid_after,
-                valid_after=v.valid_after,
-                bus_silence_s=v.bus_silence_s,
-                min_gnss_fix=v.min_gnss_fix,
-            ),
-        )
+        self.receiver = Receiver(self.codec, validity_config(config))
         self.cruise = CruiseControl(config)
         self.telemetry = (
             telemetry

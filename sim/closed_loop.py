@@ -16,11 +16,11 @@ from dataclasses import dataclass
 
 from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
-from rpic_can.cruise import CruiseControl, TickResult
-from rpic_can.validity import Receiver, ValidityConfig
+from rpic_can.cruise import CruiseControl, TickResult, validity_config
+from rpic_can.validity import Receiver
 from sim.ecu import DriverScript, SensorAttack, VehicleEcu
 
-__all__ = ["SimulatedTick", "simulate", "validity_config"]
+__all__ = ["SimulatedTick", "simulate"]
 
 
 @dataclass(frozen=True)
@@ -30,17 +30,6 @@ class SimulatedTick:
     result: TickResult
     true_speed_mps: float
     applied_nm: float
-
-
-def validity_config(config: ServiceConfig) -> ValidityConfig:
-    v = config.validity
-    return ValidityConfig(
-        stale_periods=v.stale_periods,
-        invalid_after=v.invalid_after,
-        valid_after=v.valid_after,
-        bus_silence_s=v.bus_silence_s,
-        min_gnss_fix=v.min_gnss_fix,
-    )
 
 
 def simulate(

@@ -18,7 +18,7 @@ from pathlib import Path
 import can
 
 from sim.demo import demo_script, parse_attack
-from sim.ecu import SensorNoise, VehicleEcu, load_script, run_realtime
+from sim.ecu import REQUEST_TIMEOUT_S, SensorNoise, VehicleEcu, load_script, run_realtime
 
 __all__ = ["register", "run"]
 
@@ -37,6 +37,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--truth", type=Path, default=None, help="write ground truth (CSV) here")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--request-timeout",
+        type=float,
+        default=REQUEST_TIMEOUT_S,
+        help="age (s) after which the powertrain ignores a torque request",
+    )
     p.add_argument(
         "--attack",
         action="append",
@@ -58,7 +64,13 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    ecu = VehicleEcu(script, noise=SensorNoise(), attacks=attacks, seed=args.seed)
+    ecu = VehicleEcu(
+        script,
+        noise=SensorNoise(),
+        attacks=attacks,
+        seed=args.seed,
+        request_timeout_s=args.request_timeout,
+    )
     print(f"vehicle: running on {args.interface} {args.channel}", flush=True)
     try:
         if args.truth is not None:

@@ -33,6 +33,7 @@ from rpic_can.codec import Codec
 from sim.vehicle_model import LongitudinalVehicle, VehicleParams
 
 __all__ = [
+    "REQUEST_TIMEOUT_S",
     "DriverEvent",
     "DriverScript",
     "SensorAttack",
@@ -44,7 +45,7 @@ __all__ = [
 
 WHEELS = ("FL", "FR", "RL", "RR")
 REQUEST_TIMEOUT_S = 0.05
-"""A torque request older than this is ignored by the powertrain (5 periods at 100 Hz)."""
+"""Default age after which the powertrain ignores a torque request (5 periods at 100 Hz)."""
 
 
 @dataclass(frozen=True)
@@ -128,7 +129,11 @@ class VehicleEcu:
         noise: SensorNoise | None = None,
         attacks: tuple[SensorAttack, ...] = (),
         seed: int = 0,
+        request_timeout_s: float = REQUEST_TIMEOUT_S,
     ) -> None:
+        if not request_timeout_s > 0:
+            raise ValueError(f"request_timeout_s: must be > 0, got {request_timeout_s}")
+        self.request_timeout_s = request_timeout_s
         self.script = script
         self.codec = codec if codec is not None else Codec()
         self.noise = noise if noise is not None else SensorNoise()
@@ -207,7 +212,7 @@ class VehicleEcu:
         """Move the world ``dt_s`` seconds: events, driver, powertrain, vehicle."""
         self._apply_events()
         active, torque, at = self._request
-        fresh = self.time_s - at <= REQUEST_TIMEOUT_S
+        fresh = self.time_s - at <= self.request_timeout_s
         override = self.pressed("brake") or self.pressed("accel")
         self.applied_request = active and fresh and not override
         if self.applied_request:
