@@ -217,16 +217,17 @@ class CruiseService:
                 if deadline >= end:
                     break
                 now = self._sleep_until(deadline)
-                lateness = now - deadline
-                if lateness >= tick_s:
-                    missed = int(lateness // tick_s)
+                late_by = now - deadline
+                lateness = late_by
+                if late_by >= tick_s:  # missed deadlines are skipped, not made up
+                    missed = int(late_by // tick_s)
                     self.stats.overruns += missed
                     k += missed
                     deadline = start + k * tick_s
                     lateness = now - deadline
                 self.stats.jitter_s.append(lateness)
                 cpu0 = time.thread_time()
-                if lateness > self.config.loop.overrun_fault_s:
+                if late_by > self.config.loop.overrun_fault_s:
                     self.cruise.force_fault(now, FaultCode.LOOP_OVERRUN)
                 self._tick(now, k, lateness)
                 if watchdog_s is not None and now >= next_watchdog:
@@ -354,3 +355,8 @@ class CruiseService:
         if self._own_bus:
             self.bus.shutdown()
         log.info("%s after %d ticks, %d overruns", why, self.stats.ticks, self.stats.overruns)
+        totals = self.receiver.counters().totals
+        log.info(
+            "received frames by verdict: %s",
+            ", ".join(f"{reason}={count}" for reason, count in sorted(totals.items()) if count),
+        )

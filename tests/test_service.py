@@ -17,6 +17,7 @@ import pytest
 
 from rpic_can.codec import Codec
 from rpic_can.config import parse_config
+from rpic_can.safety import FaultCode
 from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService
 
@@ -163,3 +164,25 @@ def test_torque_frames_go_out_every_tick_with_counters(tmp_path: Path) -> None:
     observer.shutdown()
     assert 180 <= len(counters) <= 202  # 2 s at 100 Hz, plus the final inactive frame
     assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters))
+
+
+def test_a_stalled_tick_counts_overruns_and_latches_the_overrun_fault(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    config = parse_config(
+        {"bus": {"interface": "virtual", "channel": f"stall-{time.monotonic_ns()}"}}
+    )
+    service = CruiseService(config, notifier=Notifier({}))
+    original = service.cruise.tick
+
+    def stalling(snapshot: object) -> object:
+        result = original(snapshot)  # type: ignore[arg-type]
+        if result.tick == 50:
+            time.sleep(0.25)  # 25 periods: longer than loop.overrun_fault_s (0.1 s)
+        return result
+
+    monkeypatch.setattr(service.cruise, "tick", stalling)
+    service.run(1.5)
+    assert 20 <= service.stats.overruns <= 30
+    assert service.cruise.gate.fault is FaultCode.LOOP_OVERRUN
+    assert service.stats.ticks < 150 - 20  # the missed ticks were skipped, not made up
