@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable, Sequence
 
-from sim import cmd_monte_carlo, cmd_run, cmd_vehicle
+from sim import cmd_attack, cmd_monte_carlo, cmd_run, cmd_vehicle
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
@@ -20,6 +20,7 @@ COMMANDS: tuple[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], 
     cmd_run.register,
     cmd_monte_carlo.register,
     cmd_vehicle.register,
+    cmd_attack.register,
 )
 
 

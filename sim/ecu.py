@@ -341,8 +341,9 @@ def run_realtime(
             ecu.advance(tick_s)
             if k % truth_every == 0:
                 row = ecu.truth()
-                if writer is not None:
+                if writer is not None and truth_out is not None:
                     writer.writerow(row)
+                    truth_out.flush()  # a killed ECU (a HIL test does that) keeps its truth
                 if on_truth is not None:
                     on_truth(row)
             k += 1

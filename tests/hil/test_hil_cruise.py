@@ -25,6 +25,7 @@ from rpic_can.codec import Codec
 
 ROOT = Path(__file__).resolve().parents[2]
 RPIC_CAN = Path(sys.executable).parent / "rpic-can"
+SIM = (sys.executable, "-m", "sim")
 TICK_S = 0.05
 START_TIMEOUT_S = 600.0  # Python start-up in the emulated VM takes tens of seconds
 
@@ -193,3 +194,108 @@ def test_cruise_on_a_real_bus_with_separate_processes(
     assert max(abs(v - 14.0) for v in hold_14) < 0.6  # through the 3 % hill at 22 s
     assert max(abs(v - 11.0) for v in hold_11) < 0.6
     assert all(r["request_applied"] == 1.0 for r in truth if 18.0 <= r["time_s"] <= 40.0)
+
+
+ATTACK_DRIVE_S = 32.0
+KILL_VEHICLE_AT_S = 28.0
+CRC_FROM_S, CRC_FOR_S, CRC_RATE_HZ = 12.0, 10.0, 20.0
+
+
+@pytest.mark.vcan
+def test_compromised_wheel_bad_crc_frames_and_a_killed_vehicle_ecu(
+    tmp_path: Path, channel: str, candump_recorder: Callable[[], object]
+) -> None:
+    """A biased FL wheel is excluded and tracking holds; bad-CRC frames are dropped and counted;
+    when the vehicle ECU dies the service disengages and keeps sending the inactive request."""
+    config = tmp_path / "hil.toml"
+    config.write_text(hil_config(channel))
+    script = tmp_path / "drive.toml"
+    script.write_text(DRIVER_SCRIPT)
+    truth_csv = tmp_path / "truth.csv"
+    recorder = candump_recorder()
+
+    daemon = Process([str(RPIC_CAN), "run", "--config", str(config)], tmp_path / "daemon.log")
+    attacker: Process | None = None
+    vehicle: Process | None = None
+    try:
+        daemon.wait_for("running on socketcan", START_TIMEOUT_S)
+        # Started first so that its start-up is over when it is needed; SIGUSR1 starts it.
+        attack_args = (
+            f"--kind bad-crc --message WHEEL_SPEEDS_REAR --rate-hz {CRC_RATE_HZ} "
+            f"--start 3600 --duration {CRC_FOR_S}"
+        )
+        attacker = Process(
+            [*SIM, "attack", "--channel", channel, *attack_args.split()],
+            tmp_path / "attacker.log",
+        )
+        attacker.wait_for("attack: bad-crc", START_TIMEOUT_S)
+        vehicle_args = (
+            f"--duration {ATTACK_DRIVE_S} --tick 0.02 --request-timeout {5 * TICK_S} "
+            f"--script {script} --truth {truth_csv} --attack FL:bias:2"
+        )
+        vehicle = Process(
+            [*SIM, "vehicle", "--channel", channel, *vehicle_args.split()],
+            tmp_path / "vehicle.log",
+        )
+        vehicle.wait_for("vehicle: running", START_TIMEOUT_S)
+        t0 = time.time()
+        time.sleep(CRC_FROM_S)
+        attacker.proc.send_signal(signal.SIGUSR1)
+        attacker.wait_for("attack: injecting", 60.0)
+        attack_start = time.time() - t0
+        time.sleep(max(0.0, KILL_VEHICLE_AT_S - (time.time() - t0)))
+        vehicle.proc.kill()  # the vehicle ECU dies mid-drive
+        killed_at = time.time() - t0
+        time.sleep(4.0)
+        assert daemon.proc.poll() is None, "the service must keep running without the vehicle"
+        assert attacker.proc.wait(120) == 0
+        daemon_rc = daemon.stop(signal.SIGTERM)
+    finally:
+        for p in (daemon, attacker, vehicle):
+            if p is not None and p.proc.poll() is None:
+                p.proc.kill()
+    frames = recorder.stop()  # type: ignore[attr-defined]
+    log = "".join(daemon.lines)
+    assert daemon_rc == 0, log
+    assert "STANDBY -> ENGAGED (engage)" in log, log
+
+    codec = Codec()
+    torque_id = codec.spec("TORQUE_REQUEST").frame_id
+    status_id = codec.spec("RPIC_STATUS").frame_id
+    status = [
+        (f.timestamp_s - t0, codec.decode(status_id, f.data))
+        for f in frames
+        if f.arbitration_id == status_id
+    ]
+    torque = [
+        (f.timestamp_s - t0, codec.decode(torque_id, f.data))
+        for f in frames
+        if f.arbitration_id == torque_id
+    ]
+
+    # The biased wheel: out of the fusion in nearly every engaged status frame.
+    engaged = [
+        d for t, d in status if 12.0 <= t <= KILL_VEHICLE_AT_S - 1 and d.signals["STATE"] == 2
+    ]
+    assert len(engaged) > 20
+    fl_trusted = sum(d.signals["TRUSTED_MASK"] & 1 for d in engaged) / len(engaged)
+    assert fl_trusted < 0.05, fl_trusted
+    with truth_csv.open(encoding="utf-8") as src:
+        truth = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(src)]
+    hold = [r["speed_mps"] for r in truth if 18.0 <= r["time_s"] <= KILL_VEHICLE_AT_S - 1]
+    assert hold and max(abs(v - 14.0) for v in hold) < 0.6  # through the hill at 22 s
+
+    # Bad-CRC frames: dropped (the service stayed engaged through them) and counted.
+    injected = CRC_RATE_HZ * CRC_FOR_S
+    counted = [line for line in daemon.lines if "received frames by verdict" in line]
+    assert counted, log
+    crc = int(counted[-1].split("crc=")[1].split(",")[0])
+    assert 0.8 * injected <= crc <= injected + 2, counted[-1]
+    window = [d for t, d in status if attack_start + 1 <= t <= attack_start + CRC_FOR_S]
+    assert window and all(d.signals["STATE"] == 2 for d in window)
+
+    # The dead vehicle ECU: the service disengages and keeps sending the inactive request.
+    assert "ENGAGED -> FAULT" in log, log
+    after = [d for t, d in torque if t >= killed_at + 1.0]
+    assert len(after) >= 0.8 * 2.5 / TICK_S
+    assert all(d.signals == {"TORQUE_REQUEST": 0.0, "REQUEST_ACTIVE": 0} for d in after)
