@@ -42,8 +42,6 @@ from rpic_can.validity import ReceiveSnapshot, ValidityConfig
 
 __all__ = ["CruiseControl", "TickResult", "gate_config", "validity_config"]
 
-_DESIGNING = (GateState.ENGAGED,)
-
 
 @dataclass(frozen=True)
 class TickResult:
@@ -195,8 +193,11 @@ class CruiseControl:
             designed = self._control_period(set_speed)
 
         state_before = self.gate.state
-        request = self._held_nm if state_before in _DESIGNING else applied
-        gate = self.gate.step_snapshot(snapshot, request if math.isfinite(request) else 0.0)
+        if state_before is GateState.ENGAGED:
+            request = self._held_nm  # a non-finite request is the gate's INVALID_REQUEST fault
+        else:
+            request = applied if math.isfinite(applied) else 0.0
+        gate = self.gate.step_snapshot(snapshot, request)
         if gate.state is not state_before and gate.state is GateState.ENGAGED:
             # Entering control: the reference starts at the measured speed and the request
             # continues from the applied torque until the next design.
@@ -289,7 +290,7 @@ class CruiseControl:
             return False
         if previous_applied is None:
             self.controller.reset()  # no applied torque last period: restart the window
-        engaged = self.gate.state in _DESIGNING
+        engaged = self.gate.state is GateState.ENGAGED
         if not engaged or not math.isfinite(set_speed):
             self.controller.observe(estimate, previous_applied)
             self.controller.identify()
