@@ -38,6 +38,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--truth", type=Path, default=None, help="write ground truth (CSV) here")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
+        "--silence",
+        action="append",
+        default=[],
+        metavar="MESSAGE@SECONDS",
+        help="stop sending MESSAGE from that time on, e.g. WHEEL_SPEEDS_FRONT@20 (repeatable)",
+    )
+    p.add_argument(
         "--request-timeout",
         type=float,
         default=REQUEST_TIMEOUT_S,
@@ -53,10 +60,21 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.set_defaults(func=run)
 
 
+def _parse_silence(text: str) -> tuple[str, float]:
+    name, sep, since = text.partition("@")
+    try:
+        if not sep:
+            raise ValueError("no '@'")
+        return name, float(since)
+    except ValueError as error:
+        raise ValueError(f"--silence: expected MESSAGE@SECONDS, got {text!r} ({error})") from None
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         script = load_script(args.script) if args.script is not None else demo_script()
         attacks = tuple(parse_attack(a, start_s=0.0) for a in args.attack)
+        silence = tuple(_parse_silence(text) for text in args.silence)
     except (OSError, ValueError) as error:
         print(f"vehicle: {error}", file=sys.stderr)
         return 2
@@ -70,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
         attacks=attacks,
         seed=args.seed,
         request_timeout_s=args.request_timeout,
+        silence=silence,
     )
     print(f"vehicle: running on {args.interface} {args.channel}", flush=True)
     try:

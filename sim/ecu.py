@@ -130,10 +130,16 @@ class VehicleEcu:
         attacks: tuple[SensorAttack, ...] = (),
         seed: int = 0,
         request_timeout_s: float = REQUEST_TIMEOUT_S,
+        silence: tuple[tuple[str, float], ...] = (),
     ) -> None:
+        """``silence``: (message name, from time s) pairs: that message is not sent any more."""
         if not request_timeout_s > 0:
             raise ValueError(f"request_timeout_s: must be > 0, got {request_timeout_s}")
         self.request_timeout_s = request_timeout_s
+        for name, _ in silence:
+            if name not in self.OUTPUTS:
+                raise ValueError(f"silence: {name!r} is not one of {self.OUTPUTS}")
+        self.silence = silence
         self.script = script
         self.codec = codec if codec is not None else Codec()
         self.noise = noise if noise is not None else SensorNoise()
@@ -277,6 +283,7 @@ class VehicleEcu:
 
     def frames_due(self, skip: frozenset[str] = frozenset()) -> Iterator[can.Message]:
         """Frames whose cycle time has come at the current time (counters and CRCs set)."""
+        skip = skip | {name for name, since in self.silence if self.time_s >= since}
         for name in self.OUTPUTS:
             spec = self.codec.spec(name)
             period = spec.period_s

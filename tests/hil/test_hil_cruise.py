@@ -299,3 +299,114 @@ def test_compromised_wheel_bad_crc_frames_and_a_killed_vehicle_ecu(
     after = [d for t, d in torque if t >= killed_at + 1.0]
     assert len(after) >= 0.8 * 2.5 / TICK_S
     assert all(d.signals == {"TORQUE_REQUEST": 0.0, "REQUEST_ACTIVE": 0} for d in after)
+
+
+SENSOR_FAULT_SCRIPT = """
+initial_speed_mps = 5.0
+
+[[event]]
+time_s = 0.5
+driver_speed_mps = 9.0
+
+[[event]]
+time_s = 8.0
+engage = true
+set_speed_mps = 14.0
+
+[[event]]
+time_s = 22.0
+brake_s = 1.0
+
+[[event]]
+time_s = 26.0
+resume = true
+"""
+FRONT_SILENT_AT_S, ALL_SILENT_AT_S, FAULTS_DRIVE_S = 16.0, 32.0, 36.0
+BRAKE_AT_S = 22.0
+WHEEL_STALE_S = 30 * 0.01  # hil_config: stale_periods 30 × the wheel frames' 10 ms
+
+
+@pytest.mark.vcan
+def test_gnss_ramp_stopped_sensors_and_brake_on_a_real_bus(
+    tmp_path: Path, channel: str, candump_recorder: Callable[[], object]
+) -> None:
+    """A ramping GNSS is excluded; a stopped wheel message leaves the fusion and control goes on;
+    the brake gives the inactive request on the next tick; all speed frames stopped give it
+    within the staleness threshold plus one tick."""
+    config = tmp_path / "hil.toml"
+    config.write_text(hil_config(channel))
+    script = tmp_path / "drive.toml"
+    script.write_text(SENSOR_FAULT_SCRIPT)
+    truth_csv = tmp_path / "truth.csv"
+    recorder = candump_recorder()
+    daemon = Process([str(RPIC_CAN), "run", "--config", str(config)], tmp_path / "daemon.log")
+    vehicle: Process | None = None
+    try:
+        daemon.wait_for("running on socketcan", START_TIMEOUT_S)
+        vehicle_args = (
+            f"--duration {FAULTS_DRIVE_S} --tick 0.02 --request-timeout {5 * TICK_S} "
+            f"--script {script} --truth {truth_csv} --attack GNSS:ramp:0.5 "
+            f"--silence WHEEL_SPEEDS_FRONT@{FRONT_SILENT_AT_S} "
+            f"--silence WHEEL_SPEEDS_REAR@{ALL_SILENT_AT_S} --silence GNSS_SPEED@{ALL_SILENT_AT_S}"
+        )
+        vehicle = Process(
+            [*SIM, "vehicle", "--channel", channel, *vehicle_args.split()],
+            tmp_path / "vehicle.log",
+        )
+        vehicle.wait_for("vehicle: running", START_TIMEOUT_S)
+        t0 = time.time()
+        assert vehicle.proc.wait(FAULTS_DRIVE_S + START_TIMEOUT_S) == 0
+        daemon_rc = daemon.stop(signal.SIGTERM)
+    finally:
+        for p in (daemon, vehicle):
+            if p is not None and p.proc.poll() is None:
+                p.proc.kill()
+    frames = recorder.stop()  # type: ignore[attr-defined]
+    log = "".join(daemon.lines)
+    assert daemon_rc == 0, log
+
+    codec = Codec()
+    ids = {name: codec.spec(name).frame_id for name in codec_names()}
+
+    def decoded(name: str) -> list[tuple[float, dict[str, float]]]:
+        return [
+            (f.timestamp_s - t0, codec.decode(ids[name], f.data).signals)
+            for f in frames
+            if f.arbitration_id == ids[name]
+        ]
+
+    status, torque = decoded("RPIC_STATUS"), decoded("TORQUE_REQUEST")
+    cruise, rear = decoded("CRUISE_COMMAND"), decoded("WHEEL_SPEEDS_REAR")
+
+    # GNSS ramping away at 0.5 m/s per s: out of the fusion in nearly every engaged tick.
+    engaged = [s for t, s in status if 12.0 <= t <= BRAKE_AT_S - 0.5 and s["STATE"] == 2]
+    assert len(engaged) > 20
+    assert sum(s["TRUSTED_MASK"] >> 4 & 1 for s in engaged) / len(engaged) < 0.05
+    with truth_csv.open(encoding="utf-8") as src:
+        truth = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(src)]
+    hold = [r["speed_mps"] for r in truth if 13.0 <= r["time_s"] <= BRAKE_AT_S - 0.5]
+    assert hold and max(abs(v - 14.0) for v in hold) < 0.6
+
+    # Front wheel frames stopped: FL and FR leave the fusion; RL, RR (and GNSS) keep it engaged.
+    front_gone = [s for t, s in status if FRONT_SILENT_AT_S + 1 <= t <= BRAKE_AT_S - 0.5]
+    assert front_gone and all(s["STATE"] == 2 and s["TRUSTED_MASK"] & 0b11 == 0 for s in front_gone)
+
+    # Brake: the inactive request on the next tick after the first frame that carries it.
+    brake_t = next(t for t, s in cruise if s["BRAKE_PRESSED"])
+    after_brake = [s for t, s in torque if t > brake_t]
+    first_inactive = next(i for i, s in enumerate(after_brake) if not s["REQUEST_ACTIVE"])
+    assert first_inactive <= 1, f"{first_inactive} active requests after the brake frame"
+    assert "ENGAGED -> STANDBY (brake)" in log and "STANDBY -> ENGAGED (resume)" in log, log
+
+    # All speed frames stopped: inactive within the staleness threshold plus one tick (plus one
+    # tick of scheduling slack in the emulated VM).
+    last_rear = max(t for t, _ in rear)
+    later = [(t, s) for t, s in torque if t > last_rear]
+    t_inactive = next(t for t, s in later if not s["REQUEST_ACTIVE"])
+    assert any(s["REQUEST_ACTIVE"] for t, s in torque if BRAKE_AT_S + 5 < t < last_rear)
+    assert t_inactive - last_rear <= WHEEL_STALE_S + 2 * TICK_S, t_inactive - last_rear
+    assert "ENGAGED -> FAULT (too_few_speed_sensors)" in log, log
+
+
+def codec_names() -> tuple[str, ...]:
+    return ("RPIC_STATUS", "TORQUE_REQUEST", "CRUISE_COMMAND", "WHEEL_SPEEDS_REAR")
