@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import subprocess
 import sys
 import venv
@@ -81,6 +82,8 @@ def test(args: list[str]) -> int:
 # tools/vcan_vm.py's code for "assets or host tools unavailable, nothing booted".
 VCAN_VM = ROOT / "tools" / "vcan_vm.py"
 VM_UNAVAILABLE = 120
+HIL_ARTIFACTS = ROOT / "out" / "hil"
+"""Each HIL test's logs (daemon, vehicle, attacker, candump, truth) after ``dev.py hil``."""
 HIL_PYTEST = ("-m", "pytest", "-m", "vcan", "tests/hil", "-p", "no:cacheprovider")
 
 
@@ -98,10 +101,13 @@ def hil(args: list[str]) -> int:
     success; under CI=true it is a failure, as is any failing or empty vcan run.
     """
     setup()
+    shutil.rmtree(HIL_ARTIFACTS, ignore_errors=True)
     if _run(sys.executable, VCAN_VM, "check", "--setup") == 0:
+        os.environ["RPIC_CAN_HIL_ARTIFACTS"] = str(HIL_ARTIFACTS)
         return _pytest_rc(_run(PY, *HIL_PYTEST, *args))
     rel_py = PY.relative_to(ROOT)
-    rc = _run(sys.executable, VCAN_VM, "run", "--", rel_py, *HIL_PYTEST, *args)
+    vm_run = (sys.executable, VCAN_VM, "run", "--artifacts", HIL_ARTIFACTS)
+    rc = _run(*vm_run, "--", rel_py, *HIL_PYTEST, *args)
     if rc == VM_UNAVAILABLE and os.environ.get("CI") != "true":
         banner = "!" * 78
         print(

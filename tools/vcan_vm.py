@@ -71,6 +71,9 @@ EXIT_BOOT_TIMEOUT = 123
 EXIT_COMMAND_TIMEOUT = 124
 EXIT_NO_RESULT = 125
 
+ARTIFACTS_ENV = "RPIC_CAN_HIL_ARTIFACTS"
+"""Set in the guest to a shared writable directory whose contents come back to the host."""
+
 # Environment variables copied into the guest when set on the host (besides those set explicitly).
 PASSED_ENV = (
     "CI",
@@ -439,6 +442,8 @@ class RunOptions:
     kvm: bool
     channels: tuple[str, ...]
     keep: bool
+    artifacts: Path | None = None
+    """Where to copy what the guest wrote under ``$RPIC_CAN_HIL_ARTIFACTS`` (None: discard)."""
 
 
 def run_in_vm(command: Sequence[str], assets: KernelAssets, options: RunOptions) -> int:
@@ -457,6 +462,9 @@ def run_in_vm(command: Sequence[str], assets: KernelAssets, options: RunOptions)
     run_dir = Path(tempfile.mkdtemp(prefix="vcan_vm-run-"))
     run_dir.chmod(0o755)
     env = guest_environment(REPO_ROOT, vng.parent)
+    if options.artifacts is not None:
+        (run_dir / "artifacts").mkdir()
+        env[ARTIFACTS_ENV] = str(run_dir / "artifacts")
     script = guest_script(run_dir, REPO_ROOT, command, env, options.channels)
     (run_dir / "guest.sh").write_text(script)
     console = run_dir / "console.log"
@@ -563,6 +571,9 @@ def run_in_vm(command: Sequence[str], assets: KernelAssets, options: RunOptions)
         _log(f"guest command exited with {code} ({summary})")
         return code
     finally:
+        if options.artifacts is not None and (run_dir / "artifacts").is_dir():
+            shutil.copytree(run_dir / "artifacts", options.artifacts, dirs_exist_ok=True)
+            _log(f"guest artifacts copied to {options.artifacts}")
         if options.keep:
             _log(f"run directory kept: {run_dir}")
         else:
@@ -610,6 +621,11 @@ def _parser() -> argparse.ArgumentParser:
         help="vcan interface(s) to create in the guest (repeatable; default vcan0)",
     )
     run.add_argument("--keep", action="store_true", help="keep the run directory for inspection")
+    run.add_argument(
+        "--artifacts",
+        type=Path,
+        help=f"copy what the guest command writes under ${ARTIFACTS_ENV} to this directory",
+    )
     run.add_argument("command", nargs=argparse.REMAINDER, help="-- COMMAND [ARGS...]")
     return parser
 
@@ -644,6 +660,7 @@ def main(argv: Sequence[str] | None = None, stdout: TextIO = sys.stdout) -> int:
             kvm=args.kvm,
             channels=tuple(args.channels or ["vcan0"]),
             keep=args.keep,
+            artifacts=args.artifacts,
         )
         return run_in_vm(command, assets, options)
     except VmError as exc:

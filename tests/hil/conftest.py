@@ -29,6 +29,7 @@ from pathlib import Path
 import pytest
 
 CHANNEL_ENV = "RPIC_CAN_VCAN_CHANNEL"
+ARTIFACTS_ENV = "RPIC_CAN_HIL_ARTIFACTS"  # dev.py hil: out/hil (copied back from the VM)
 CAN_UTILS = ("candump", "cansend", "cangen")
 RCVLIST = Path("/proc/net/can/rcvlist_all")
 
@@ -172,6 +173,18 @@ class CandumpRecorder:
         """The frames logged so far."""
         text = self.log_path.read_text()
         return [CandumpFrame.parse(line) for line in text.splitlines() if line.strip()]
+
+
+@pytest.fixture(autouse=True)
+def keep_artifacts(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[None]:
+    """After each test, copy its temporary directory (daemon, vehicle and attacker logs, the
+    candump log, ground truth) to ``$RPIC_CAN_HIL_ARTIFACTS/<test name>`` when that is set: in
+    the VM the test's own /tmp is gone when the guest powers off. Autouse, so it is torn down
+    after the recorders have stopped."""
+    yield
+    root = os.environ.get(ARTIFACTS_ENV, "").strip()
+    if root:
+        shutil.copytree(tmp_path, Path(root) / request.node.name, dirs_exist_ok=True)
 
 
 @pytest.fixture
