@@ -4,7 +4,10 @@ Transport faults, injected beside the genuine traffic:
 
 * ``bad-crc`` — frames on a message's id with a correct layout and counter but a wrong CRC;
 * ``repeat-counter`` — genuine-looking frames (right CRC) whose alive counter repeats;
-* ``flood`` — the highest-priority id (0x000) as fast as the bus takes it.
+* ``flood`` — the highest-priority id (0x000) as fast as the bus takes it;
+* ``delay`` — a man in the middle that cannot remove frames (CAN is a broadcast bus) but
+  records the genuine frames of a message and sends each again ``--delay-s`` later: stale
+  values with stale counters beside the live ones.
 
 (A compromised *sensor* — well-formed frames with false values — is the vehicle ECU's
 ``--attack SENSOR:KIND:MAG``: the false values come from the sensor's own ECU, so the frames are
@@ -18,14 +21,15 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 
 import can
 
 from rpic_can.codec import Codec
 
-__all__ = ["register", "run"]
+__all__ = ["DelayLine", "register", "run"]
 
-KINDS = ("bad-crc", "repeat-counter", "flood")
+KINDS = ("bad-crc", "repeat-counter", "flood", "delay")
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -43,6 +47,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="seconds before the first frame; SIGUSR1 starts it earlier (for tests that sync)",
     )
     p.add_argument("--duration", type=float, default=10.0, help="seconds of injection")
+    p.add_argument("--delay-s", type=float, default=0.5, help="delay: how late frames come again")
     p.set_defaults(func=run)
 
 
@@ -60,10 +65,87 @@ def _frame(codec: Codec, kind: str, message: str, counter: int) -> can.Message:
     return can.Message(arbitration_id=spec.frame_id, data=bytes(data), is_extended_id=False)
 
 
+class DelayLine:
+    """The ``delay`` attack's memory: frames seen at ``t`` come out again at ``t + delay_s``."""
+
+    def __init__(self, arbitration_id: int, delay_s: float) -> None:
+        if not delay_s > 0:
+            raise ValueError(f"delay_s: must be > 0 seconds, got {delay_s}")
+        self.arbitration_id = arbitration_id
+        self.delay_s = delay_s
+        self._pending: deque[tuple[float, can.Message]] = deque()
+
+    def observe(self, msg: can.Message, now_s: float) -> None:
+        """Remember a received frame if it is the target message's (``now_s``: monotonic s)."""
+        if msg.arbitration_id == self.arbitration_id and not msg.is_extended_id:
+            copy = can.Message(
+                arbitration_id=msg.arbitration_id, data=bytes(msg.data), is_extended_id=False
+            )
+            self._pending.append((now_s + self.delay_s, copy))
+
+    def next_due_s(self) -> float | None:
+        return self._pending[0][0] if self._pending else None
+
+    def due(self, now_s: float) -> list[can.Message]:
+        """The frames whose time has come, oldest first (removed from the line)."""
+        out = []
+        while self._pending and self._pending[0][0] <= now_s:
+            out.append(self._pending.popleft()[1])
+        return out
+
+
+def _run_delay(args: argparse.Namespace, bus: can.BusABC, stop: threading.Event) -> tuple[int, int]:
+    line = DelayLine(Codec().spec(args.message).frame_id, args.delay_s)
+    sent = failed = 0
+    start = time.monotonic()
+    while not stop.is_set() and time.monotonic() - start < args.duration:
+        now = time.monotonic()
+        due_s = line.next_due_s()
+        wait = 0.05 if due_s is None else min(0.05, max(0.0, due_s - now))
+        msg = bus.recv(timeout=wait)
+        now = time.monotonic()
+        if msg is not None:
+            line.observe(msg, now)
+        for frame in line.due(now):
+            try:
+                bus.send(frame, timeout=0.01)
+                sent += 1
+            except can.CanError:
+                failed += 1
+    return sent, failed
+
+
+def _run_inject(
+    args: argparse.Namespace, bus: can.BusABC, stop: threading.Event
+) -> tuple[int, int]:
+    codec = Codec()
+    period = 0.0 if args.kind == "flood" else 1.0 / args.rate_hz
+    sent = failed = 0
+    start = time.monotonic()
+    k = 0
+    while not stop.is_set() and time.monotonic() - start < args.duration:
+        # repeat-counter: every frame carries counter 0, so all but the first repeat.
+        counter = 0 if args.kind == "repeat-counter" else k
+        try:
+            bus.send(_frame(codec, args.kind, args.message, counter), timeout=0.01)
+            sent += 1
+        except can.CanError:
+            failed += 1
+        k += 1
+        if period:
+            delay = start + k * period - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+    return sent, failed
+
+
 def run(args: argparse.Namespace) -> int:
     codec = Codec()
     if args.kind != "flood" and args.message not in {s.name for s in codec.specs}:
         print(f"attack: --message: {args.message!r} is not in the catalogue", file=sys.stderr)
+        return 2
+    if args.kind == "delay" and not args.delay_s > 0:
+        print(f"attack: --delay-s: must be > 0, got {args.delay_s}", file=sys.stderr)
         return 2
     if not args.rate_hz > 0:
         print(f"attack: --rate-hz: must be > 0, got {args.rate_hz}", file=sys.stderr)
@@ -85,22 +167,8 @@ def run(args: argparse.Namespace) -> int:
         if stop.is_set():
             return 0
         print("attack: injecting", flush=True)
-        period = 0.0 if args.kind == "flood" else 1.0 / args.rate_hz
-        start = time.monotonic()
-        k = 0
-        while not stop.is_set() and time.monotonic() - start < args.duration:
-            # repeat-counter: every frame carries counter 0, so all but the first repeat.
-            counter = 0 if args.kind == "repeat-counter" else k
-            try:
-                bus.send(_frame(codec, args.kind, args.message, counter), timeout=0.01)
-                sent += 1
-            except can.CanError:
-                failed += 1
-            k += 1
-            if period:
-                delay = start + k * period - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+        run_kind = _run_delay if args.kind == "delay" else _run_inject
+        sent, failed = run_kind(args, bus, stop)
     finally:
         bus.shutdown()
     print(f"attack: sent {sent} frames ({failed} refused by the bus)", flush=True)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from rpic_can.codec import Codec, FrameRejected, Reason
-from sim.cmd_attack import _frame
+from rpic_can.validity import Receiver, ValidityConfig
+from sim.cmd_attack import DelayLine, _frame
 from sim.cmd_vehicle import _parse_silence
 from sim.ecu import DriverScript, VehicleEcu
 
@@ -40,3 +41,34 @@ def test_silenced_messages_stop_at_their_time() -> None:
     assert _parse_silence("GNSS_SPEED@12.5") == ("GNSS_SPEED", 12.5)
     with pytest.raises(ValueError, match="--silence"):
         _parse_silence("GNSS_SPEED")
+
+
+def test_delayed_copies_of_a_message_make_it_invalid_rather_than_stale_but_valid() -> None:
+    """The ``delay`` attack: every genuine rear-wheel frame comes again 0.5 s later. The stale
+    copies break the alive-counter sequence, so the receiver drops frames of both streams and the
+    message goes invalid (the fusion then goes on without it) instead of passing old values as
+    fresh ones."""
+    codec = Codec()
+    spec = codec.spec("WHEEL_SPEEDS_REAR")
+    line = DelayLine(spec.frame_id, 0.5)
+    receiver = Receiver(codec, ValidityConfig())
+    signals = {n: 10.0 if "SPEED" in n else 0 for n in spec.signals}
+    valid, replayed = [], 0
+    for k in range(300):  # 3 s of 10 ms frames
+        t = k * 0.01
+        for copy in line.due(t):
+            receiver.feed(copy.arbitration_id, bytes(copy.data), t)
+            replayed += 1
+        msg = codec.encode_message("WHEEL_SPEEDS_REAR", signals, k % 16)
+        receiver.feed(msg.arbitration_id, bytes(msg.data), t)
+        line.observe(msg, t)
+        valid.append(receiver.evaluate(t).messages["WHEEL_SPEEDS_REAR"].valid)
+    assert replayed == 250  # the copies of the first 2.5 s
+    assert all(valid[10:50])  # genuine alone: valid after the debounce
+    assert not any(valid[60:])  # with the copies: invalid from shortly after they start
+    assert receiver.counters().totals["counter"] > 250
+    line.observe(_frame(codec, "bad-crc", "GNSS_SPEED", 0), 3.0)  # not the target: ignored
+    rest = line.due(10.0)
+    assert len(rest) == 50 and {m.arbitration_id for m in rest} == {spec.frame_id}
+    with pytest.raises(ValueError, match="delay_s"):
+        DelayLine(spec.frame_id, 0.0)
