@@ -331,7 +331,7 @@ def run_realtime(
     notifier = can.Notifier(bus, [listener], timeout=0.05)
     writer: Any = None
     if truth_out is not None:
-        writer = csv.DictWriter(truth_out, fieldnames=list(ecu.truth()))
+        writer = csv.DictWriter(truth_out, fieldnames=[*ecu.truth(), "monotonic_s"])
         writer.writeheader()
     start = time.monotonic()
     k = 0
@@ -347,7 +347,9 @@ def run_realtime(
                     bus.send(msg, timeout=0.01)
             ecu.advance(tick_s)
             if k % truth_every == 0:
-                row = ecu.truth()
+                # The wall clock beside simulated time: other processes on this machine (the
+                # daemon's journal) stamp with the same CLOCK_MONOTONIC.
+                row = {**ecu.truth(), "monotonic_s": time.monotonic()}
                 if writer is not None and truth_out is not None:
                     writer.writerow(row)
                     truth_out.flush()  # a killed ECU (a HIL test does that) keeps its truth
