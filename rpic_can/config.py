@@ -30,6 +30,7 @@ __all__ = [
     "ControllerConfig",
     "DesignConfig",
     "FusionConfig",
+    "JournalConfig",
     "LoopConfig",
     "ReferenceConfig",
     "SafetyConfig",
@@ -225,6 +226,29 @@ class TelemetrySinkConfig(_Section):
         return value
 
 
+class JournalConfig(_Section):
+    """The tick journal for ``rpic-can replay`` (docs/replay.md); off unless ``path`` is set."""
+
+    path: Path | None = Field(None, description="write the tick journal (JSON Lines) here")
+    max_bytes: int = Field(
+        256 * 1024 * 1024,
+        ge=64 * 1024,
+        description="size at which the file moves to PATH.1 (one older file is kept), bytes",
+    )
+    flush_interval_s: float = Field(
+        0.5, gt=0, le=10, description="queued records are written at least this often (s)"
+    )
+
+    @field_validator("path", mode="before")
+    @classmethod
+    def _a_file(cls, value: Any) -> Any:
+        if isinstance(value, str | Path) and (
+            str(value).strip() == "" or Path(value).name in ("", ".", "..")
+        ):
+            raise ValueError(f"must name a file, got {str(value)!r}")
+        return value
+
+
 class ServiceConfig(_Section):
     """The whole configuration file."""
 
@@ -238,6 +262,7 @@ class ServiceConfig(_Section):
     safety: SafetyConfig = SafetyConfig()
     validity: ValidityThresholds = ValidityThresholds()
     telemetry: TelemetrySinkConfig = TelemetrySinkConfig()
+    journal: JournalConfig = JournalConfig()
 
     @property
     def sensor_names(self) -> tuple[str, ...]:

@@ -40,7 +40,14 @@ from rpic_can.safety import (
 )
 from rpic_can.validity import ReceiveSnapshot, ValidityConfig
 
-__all__ = ["CruiseControl", "TickResult", "gate_config", "validity_config"]
+__all__ = [
+    "CruiseControl",
+    "TickResult",
+    "gate_config",
+    "request_signals",
+    "status_signals",
+    "validity_config",
+]
 
 
 @dataclass(frozen=True)
@@ -92,6 +99,23 @@ class TickResult:
     def trusted_mask(self) -> int:
         """The trusted sensors as status-frame bits (bit i = ``sensors[i]``)."""
         return sum(1 << i for i, t in enumerate(self.trusted) if t)
+
+
+def request_signals(command: TorqueCommand) -> dict[str, float | int]:
+    """The TORQUE_REQUEST payload signals (DBC names, N·m) for ``command``."""
+    return {"TORQUE_REQUEST": command.torque_nm, "REQUEST_ACTIVE": int(command.active)}
+
+
+def status_signals(result: TickResult, overruns: int) -> dict[str, float | int]:
+    """The RPIC_STATUS payload signals for a tick's result and the loop's overrun count
+    (α clipped to [0, 1] and rounded to the DBC's 0.0001, overruns saturated at 65535)."""
+    return {
+        "STATE": int(result.state),
+        "TRUSTED_MASK": result.trusted_mask,
+        "ALPHA": round(min(max(result.alpha, 0.0), 1.0), 4),
+        "FAULT_CODE": int(result.fault),
+        "OVERRUNS": min(overruns, 65_535),
+    }
 
 
 def validity_config(config: ServiceConfig) -> ValidityConfig:

@@ -11,9 +11,12 @@ missed deadlines are skipped, not made up). Lateness beyond ``loop.overrun_fault
 the LOOP_OVERRUN fault. Overruns and jitter go to telemetry and the status frame.
 
 Shutdown: SIGTERM/SIGINT (or :meth:`CruiseService.stop`) ends the loop after the current
-tick; the last torque frame sent is the inactive request; then STOPPING, telemetry flush, and
-the bus closes. An unexpected exception in a tick also sends the inactive request before it
-propagates (the CLI turns it into a non-zero exit, and systemd restarts the service).
+tick; the last torque frame sent is the inactive request; then STOPPING, journal and telemetry
+flush, and the bus closes. An unexpected exception in a tick also sends the inactive request
+before it propagates (the CLI turns it into a non-zero exit, and systemd restarts the service).
+
+Journal: with ``journal.path`` set, every tick's drained frames, forced faults and sent frames
+go to a tick journal (:mod:`rpic_can.journal`) that ``rpic-can replay`` re-runs exactly.
 """
 
 from __future__ import annotations
@@ -24,21 +27,47 @@ import math
 import sys
 import threading
 import time
+import uuid
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 
 import can
 
-from rpic_can.codec import Codec
+from rpic_can import __version__
+from rpic_can.codec import Codec, default_dbc_path
 from rpic_can.config import ServiceConfig
-from rpic_can.cruise import CruiseControl, TickResult, validity_config
+from rpic_can.cruise import (
+    CruiseControl,
+    TickResult,
+    request_signals,
+    status_signals,
+    validity_config,
+)
+from rpic_can.journal import (
+    FinalEntry,
+    ForcedFault,
+    JournalHeader,
+    JournalWriter,
+    SentFrame,
+    TickEntry,
+    current_environment,
+    file_sha256,
+)
 from rpic_can.safety import INACTIVE, FaultCode, GateState, TorqueCommand
 from rpic_can.sdnotify import Notifier, watchdog_interval_s
 from rpic_can.telemetry import Telemetry, TelemetryConfig, TickRecord
 from rpic_can.validity import Receiver
 
-__all__ = ["BusOpenError", "CruiseService", "LoopStats", "open_bus", "telemetry_config"]
+__all__ = [
+    "BusOpenError",
+    "CruiseService",
+    "LoopStats",
+    "journal_header",
+    "open_bus",
+    "telemetry_config",
+]
 
 log = logging.getLogger("rpic_can.service")
 
@@ -103,6 +132,22 @@ def telemetry_config(config: ServiceConfig) -> TelemetryConfig:
     )
 
 
+def journal_header(config: ServiceConfig, started_monotonic_s: float) -> JournalHeader:
+    """The tick journal's header for a run starting now (``started_monotonic_s`` on the loop's
+    clock): a fresh run id, this process's versions, the packaged DBC's hash, the config."""
+    return JournalHeader(
+        run_id=uuid.uuid4().hex,
+        segment=0,
+        first_k=0,
+        package_version=__version__,
+        environment=current_environment(),
+        dbc_sha256=file_sha256(default_dbc_path()),
+        started_utc=datetime.now(UTC).isoformat(timespec="milliseconds"),
+        started_monotonic_s=started_monotonic_s,
+        config=config.model_dump(mode="json"),
+    )
+
+
 class _FrameQueue(can.Listener):
     """Receive side: stamp each frame with the monotonic clock and queue it (never blocks)."""
 
@@ -131,6 +176,10 @@ class CruiseService:
         notifier: systemd notify sender (default: from ``$NOTIFY_SOCKET``).
         telemetry: telemetry sink (default: from ``config.telemetry``).
         on_tick: called with every tick's result (in the loop thread; keep it cheap).
+
+    Attributes:
+        journal: the tick journal's writer while running with ``journal.path`` set (it stays
+            after :meth:`run` for its counters), else None.
     """
 
     def __init__(
@@ -171,6 +220,10 @@ class CruiseService:
         self._tx_failures = 0
         self._last: TickResult | None = None
         self._status_text = ""
+        self._frame_ids = {
+            name: self.codec.spec(name).frame_id for name in ("TORQUE_REQUEST", "RPIC_STATUS")
+        }
+        self.journal: JournalWriter | None = None
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -198,6 +251,7 @@ class CruiseService:
 
     def _run(self, tick_s: float, duration_s: float | None) -> None:
         self._notifier = can.Notifier(self.bus, [self._queue], timeout=0.05)
+        self._open_journal()
         watchdog_s = watchdog_interval_s()
         self.notify.ready(self._describe(GateState.OFF, FaultCode.NONE))
         log.info(
@@ -227,9 +281,10 @@ class CruiseService:
                     lateness = now - deadline
                 self.stats.jitter_s.append(lateness)
                 cpu0 = time.thread_time()
-                if late_by > self.config.loop.overrun_fault_s:
+                overrun_fault = late_by > self.config.loop.overrun_fault_s
+                if overrun_fault:
                     self.cruise.force_fault(now, FaultCode.LOOP_OVERRUN)
-                self._tick(now, k, lateness)
+                self._tick(now, k, lateness, overrun_fault)
                 if watchdog_s is not None and now >= next_watchdog:
                     self.notify.watchdog()
                     next_watchdog = now + watchdog_s
@@ -238,26 +293,62 @@ class CruiseService:
                 k += 1
         except BaseException:
             log.exception("internal error in the control loop: sending the inactive request")
-            self._send_torque(INACTIVE)
+            self._send_final("internal error")
             self._shutdown("internal error")
             raise
-        self._send_torque(INACTIVE)
+        self._send_final("stopped")
         self._shutdown("stopped")
 
+    def _open_journal(self) -> None:
+        j = self.config.journal
+        if j.path is None:
+            return
+        try:
+            writer = JournalWriter(
+                j.path,
+                journal_header(self.config, self.clock()),
+                max_bytes=j.max_bytes,
+                flush_interval_s=j.flush_interval_s,
+            )
+        except Exception:  # the journal must never keep the service from running
+            log.exception("tick journal: cannot be set up; running without it")
+            return
+        if writer.open():
+            log.info("tick journal: %s", j.path)
+        self.journal = writer
+
+    def _send_final(self, reason: str) -> None:
+        """The last frame: the inactive request, journaled as the run's final record."""
+        sent = self._send_torque(INACTIVE)
+        if self.journal is not None:
+            self.journal.final(FinalEntry(reason, self.clock(), sent))
+
     # ------------------------------------------------------------------ one tick
-    def _tick(self, now: float, k: int, lateness: float) -> None:
+    def _tick(self, now: float, k: int, lateness: float, overrun_fault: bool) -> None:
         frames = self._queue.frames
-        for _ in range(len(frames)):
-            arbitration_id, data, stamp = frames.popleft()
+        drained = [frames.popleft() for _ in range(len(frames))]
+        for arbitration_id, data, stamp in drained:
             self.receiver.feed(arbitration_id, data, stamp)
-            self.stats.rx_frames += 1
+        self.stats.rx_frames += len(drained)
         snapshot = self.receiver.evaluate(now)
         result = self.cruise.tick(snapshot)
-        self._send_torque(result.command)
-        if self._tx_failures >= TX_FAILURES_FOR_BUS_FAULT and result.state is GateState.ENGAGED:
+        torque = self._send_torque(result.command)
+        bus_fault = (
+            self._tx_failures >= TX_FAILURES_FOR_BUS_FAULT and result.state is GateState.ENGAGED
+        )
+        if bus_fault:
             self.cruise.force_fault(now, FaultCode.BUS_FAULT)
+        status = None
         if k % self.config.loop.ticks_per_status == 0:
-            self._send_status(result)
+            status = self._send_status(result)
+        if self.journal is not None and self.journal.active:
+            forced: tuple[ForcedFault, ...] = ()
+            if overrun_fault or bus_fault:
+                forced = (
+                    *((ForcedFault("before", FaultCode.LOOP_OVERRUN),) if overrun_fault else ()),
+                    *((ForcedFault("after", FaultCode.BUS_FAULT),) if bus_fault else ()),
+                )
+            self.journal.tick(TickEntry(k, now, lateness, tuple(drained), forced, torque, status))
         if result.transition is not None:
             t = result.transition
             log.info("state %s -> %s (%s)", t.from_state.name, t.to_state.name, t.reason.value)
@@ -293,8 +384,9 @@ class CruiseService:
         )
 
     # ------------------------------------------------------------------ frames out
-    def _send(self, name: str, signals: dict[str, float | int], counter: int) -> bool:
-        msg = self.codec.encode_message(name, signals, counter)
+    def _send(self, name: str, signals: dict[str, float | int], counter: int) -> SentFrame:
+        data = self.codec.encode(name, signals, counter)
+        msg = can.Message(arbitration_id=self._frame_ids[name], data=data, is_extended_id=False)
         try:
             self.bus.send(msg, timeout=0.002)
         except can.CanError as error:
@@ -302,34 +394,23 @@ class CruiseService:
             self._tx_failures += 1
             if self._tx_failures == 1:
                 log.warning("cannot send %s: %s", name, error)
-            return False
+            return SentFrame(counter, signals, data, False)
         if self._tx_failures >= TX_FAILURES_FOR_BUS_FAULT:
             log.info("sending works again after %d failures", self._tx_failures)
         self._tx_failures = 0
         self.stats.tx_frames += 1
-        return True
+        return SentFrame(counter, signals, data, True)
 
-    def _send_torque(self, command: TorqueCommand) -> None:
-        self._send(
-            "TORQUE_REQUEST",
-            {"TORQUE_REQUEST": command.torque_nm, "REQUEST_ACTIVE": int(command.active)},
-            self._torque_counter,
-        )
+    def _send_torque(self, command: TorqueCommand) -> SentFrame:
+        sent = self._send("TORQUE_REQUEST", request_signals(command), self._torque_counter)
         self._torque_counter = (self._torque_counter + 1) % 16
+        return sent
 
-    def _send_status(self, r: TickResult) -> None:
-        self._send(
-            "RPIC_STATUS",
-            {
-                "STATE": int(r.state),
-                "TRUSTED_MASK": r.trusted_mask,
-                "ALPHA": round(min(max(r.alpha, 0.0), 1.0), 4),
-                "FAULT_CODE": int(r.fault),
-                "OVERRUNS": min(self.stats.overruns, 65_535),
-            },
-            self._status_counter,
-        )
+    def _send_status(self, r: TickResult) -> SentFrame:
+        signals = status_signals(r, self.stats.overruns)
+        sent = self._send("RPIC_STATUS", signals, self._status_counter)
         self._status_counter = (self._status_counter + 1) % 16
+        return sent
 
     # ------------------------------------------------------------------ helpers
     def _sleep_until(self, deadline: float) -> float:
@@ -343,6 +424,8 @@ class CruiseService:
 
     def _shutdown(self, why: str) -> None:
         self.notify.stopping(f"{why}; {self._status_text}")
+        if self.journal is not None:
+            self.journal.close(reason=why, ticks=self.stats.ticks, overruns=self.stats.overruns)
         if self._notifier is not None:
             self._notifier.stop()
             self._notifier = None

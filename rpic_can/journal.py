@@ -1,0 +1,787 @@
+"""The tick journal: what the daemon took in, was forced to do and sent, tick by tick.
+
+A journal is a JSON Lines file (one JSON object a line, UTF-8) that holds everything needed to
+re-run every tick of the service exactly (:mod:`rpic_can.replay`): the frames each tick drained
+from the receive queue, with their receive stamps; the tick's time and lateness; faults forced
+from outside the decision logic (loop overrun before the tick, send failures after it); and the
+frames it sent. A bus capture cannot say which frames each tick drained; this can. The format
+is in docs/replay.md; the records are, by ``"type"``:
+
+``header``   first line of every file: ``format``, ``version``, ``run_id``, ``segment`` (0 for
+             the file a run starts with, +1 per rotation), ``first_k``, the package and library
+             versions, the DBC's SHA-256, the start time (UTC and monotonic s) and the full
+             effective ``config``.
+``tick``     ``k`` (tick index on the deadline grid: skipped deadlines skip indices),
+             ``now_s`` (monotonic s), ``lateness_s``, ``frames`` (``[id, data hex, stamp s]``
+             in feed order), optional ``forced`` (``[{"at": "before"|"after", "fault": name}]``),
+             ``torque`` and, on status ticks, ``status`` (each ``{"counter", "signals",
+             "data", "sent"}``).
+``final``    the inactive request sent at shutdown: ``reason``, ``now_s``, ``torque``.
+``end``      written on a clean close: ``reason``, ``ticks``, ``overruns``.
+
+Writing (:class:`JournalWriter`) never blocks or breaks the control loop: the loop only appends
+an immutable :class:`TickEntry` to a bounded in-memory queue; a background thread encodes the
+records, writes them every ``flush_interval_s`` and rotates the file to ``PATH.1`` when it
+would pass ``max_bytes``. An I/O error is logged once and turns the journal off; the loop goes
+on. Nothing here touches the CAN bus: frames are ``(arbitration id, bytes, stamp)`` tuples.
+
+Reading (:func:`read_journal`) checks every line and names the file, line and field that is
+wrong (:class:`JournalError`); a truncated last line — the daemon killed mid-write — is skipped
+with a warning.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import importlib.metadata
+import json
+import logging
+import math
+import os
+import platform
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Final, Literal
+
+from rpic_can.safety import FaultCode
+
+__all__ = [
+    "FORMAT",
+    "VERSION",
+    "EndEntry",
+    "FinalEntry",
+    "ForcedFault",
+    "Journal",
+    "JournalError",
+    "JournalHeader",
+    "JournalWriter",
+    "SentFrame",
+    "TickEntry",
+    "current_environment",
+    "encode_record",
+    "file_sha256",
+    "json_safe",
+    "looks_like_journal",
+    "read_journal",
+    "rotated_path",
+]
+
+_LOG = logging.getLogger(__name__)
+
+FORMAT: Final = "rpic_can-tick-journal"
+VERSION: Final = 1
+
+Frame = tuple[int, bytes, float]
+"""A received frame as fed to the validity layer: arbitration id, payload, stamp (monotonic s)."""
+
+SignalValues = Mapping[str, float | int]
+
+
+class JournalError(ValueError):
+    """A journal file is missing, unreadable or malformed; the message names file and line."""
+
+
+# ---------------------------------------------------------------------------------- records
+@dataclass(frozen=True)
+class SentFrame:
+    """A frame the service handed to the bus.
+
+    Attributes:
+        counter: its alive counter (0..15).
+        signals: the payload signals it was encoded from (DBC names and units).
+        data: the encoded payload.
+        sent: the bus accepted it (False: the send failed; the counter still advanced).
+    """
+
+    counter: int
+    signals: SignalValues
+    data: bytes
+    sent: bool
+
+
+@dataclass(frozen=True)
+class ForcedFault:
+    """A fault latched from outside the decision logic, ``before`` or ``after`` the tick."""
+
+    at: Literal["before", "after"]
+    fault: FaultCode
+
+
+@dataclass(frozen=True)
+class TickEntry:
+    """One tick of the service loop.
+
+    Attributes:
+        k: tick index on the deadline grid ``start + k · tick_s`` (missed deadlines skip).
+        now_s: the tick's time (monotonic s): validity is evaluated and faults stamped at it.
+        lateness_s: how late the tick started after its (re-aligned) deadline (s).
+        frames: the frames drained this tick, in feed order.
+        forced: faults forced this tick (loop overrun before it, send failures after it).
+        torque: the TORQUE_REQUEST frame sent this tick.
+        status: the RPIC_STATUS frame, on the ticks that send one.
+    """
+
+    k: int
+    now_s: float
+    lateness_s: float
+    frames: tuple[Frame, ...]
+    forced: tuple[ForcedFault, ...]
+    torque: SentFrame
+    status: SentFrame | None = None
+
+
+@dataclass(frozen=True)
+class FinalEntry:
+    """The inactive request sent when the loop ends (``reason``: stopped / internal error)."""
+
+    reason: str
+    now_s: float
+    torque: SentFrame
+
+
+@dataclass(frozen=True)
+class EndEntry:
+    """A clean close: why, and the loop's tick and overrun counts at the end."""
+
+    reason: str
+    ticks: int
+    overruns: int
+
+
+@dataclass(frozen=True)
+class JournalHeader:
+    """The first line of every journal file.
+
+    Attributes:
+        run_id: the same for every file (segment) of one run of the daemon.
+        segment: 0 for the file a run starts with, +1 per rotation.
+        first_k: the first tick's ``k`` in this file (None: it holds no tick).
+        package_version: ``rpic_can.__version__`` of the daemon.
+        environment: versions of what the numbers depend on (python, numpy, scipy, cantools).
+        dbc_sha256: SHA-256 of the DBC the daemon encoded and decoded with.
+        started_utc: wall-clock start of the run, ISO 8601 UTC (for orientation only).
+        started_monotonic_s: the monotonic clock at that moment (s).
+        config: the full effective configuration, as a JSON document (non-finite floats as
+            the strings ``"Infinity"``/``"-Infinity"``/``"NaN"``).
+    """
+
+    run_id: str
+    segment: int
+    first_k: int | None
+    package_version: str
+    environment: Mapping[str, str]
+    dbc_sha256: str
+    started_utc: str
+    started_monotonic_s: float
+    config: Mapping[str, Any]
+    version: int = VERSION
+
+
+Body = TickEntry | FinalEntry | EndEntry
+"""The records after a file's header."""
+Record = JournalHeader | Body
+
+
+ENVIRONMENT_PACKAGES: Final = {
+    "numpy": "numpy",
+    "scipy": "scipy",
+    "cantools": "cantools",
+    "python-can": "can",
+    "pydantic": "pydantic",
+}
+"""Libraries (distribution: module) whose versions the header records: the numbers or the
+frames depend on them."""
+
+
+def current_environment() -> dict[str, str]:
+    """This process's Python and library versions, as a header's ``environment``."""
+    out = {"python": platform.python_version()}
+    for name, module in ENVIRONMENT_PACKAGES.items():
+        version = getattr(sys.modules.get(module), "__version__", None)
+        if not isinstance(version, str):  # not imported yet: ask the package metadata
+            try:
+                version = importlib.metadata.version(name)
+            except importlib.metadata.PackageNotFoundError:
+                version = "absent"
+        out[name] = version
+    return out
+
+
+def file_sha256(path: Path) -> str:
+    """SHA-256 (hex) of a file's bytes (for the DBC the daemon used)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float spelled as a string, for strict JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def _sent(frame: SentFrame) -> dict[str, Any]:
+    return {
+        "counter": frame.counter,
+        "signals": dict(frame.signals),
+        "data": frame.data.hex(),
+        "sent": frame.sent,
+    }
+
+
+def encode_record(record: Record) -> bytes:
+    """One record as a JSON line (UTF-8, ending in a newline)."""
+    obj: dict[str, Any]
+    if isinstance(record, TickEntry):
+        obj = {
+            "type": "tick",
+            "k": record.k,
+            "now_s": record.now_s,
+            "lateness_s": record.lateness_s,
+            "frames": [[i, d.hex(), s] for i, d, s in record.frames],
+        }
+        if record.forced:
+            obj["forced"] = [{"at": f.at, "fault": f.fault.name.lower()} for f in record.forced]
+        obj["torque"] = _sent(record.torque)
+        if record.status is not None:
+            obj["status"] = _sent(record.status)
+    elif isinstance(record, JournalHeader):
+        obj = {
+            "type": "header",
+            "format": FORMAT,
+            "version": record.version,
+            "run_id": record.run_id,
+            "segment": record.segment,
+            "first_k": record.first_k,
+            "package_version": record.package_version,
+            "environment": dict(record.environment),
+            "dbc_sha256": record.dbc_sha256,
+            "started_utc": record.started_utc,
+            "started_monotonic_s": record.started_monotonic_s,
+            "config": json_safe(dict(record.config)),
+        }
+    elif isinstance(record, FinalEntry):
+        obj = {
+            "type": "final",
+            "reason": record.reason,
+            "now_s": record.now_s,
+            "torque": _sent(record.torque),
+        }
+    else:
+        obj = {
+            "type": "end",
+            "reason": record.reason,
+            "ticks": record.ticks,
+            "overruns": record.overruns,
+        }
+    return (json.dumps(obj, separators=(",", ":")) + "\n").encode("utf-8")
+
+
+def rotated_path(path: Path) -> Path:
+    """Where the previous file goes on rotation: ``PATH.1``."""
+    return path.with_name(path.name + ".1")
+
+
+# ---------------------------------------------------------------------------------- writing
+class JournalWriter:
+    """Writes a journal from the control loop without ever blocking or breaking it.
+
+    Args:
+        path: the journal file. An existing file is moved to ``PATH.1`` first (so the run
+            before a restart is kept); when the file would grow past ``max_bytes`` it is moved
+            to ``PATH.1`` (replacing the older one) and a new segment starts with its own header.
+        header: the run's header (``segment`` 0); rotated files get a copy with the next
+            segment number and their first tick's ``k``.
+        max_bytes: size limit of one file (bytes).
+        flush_interval_s: the background thread writes what is queued at least this often (s);
+            this is what a SIGKILL can lose.
+        max_pending: records queued but not yet written beyond which the writer is taken to be
+            stuck: the journal then stops (with an ``end`` record saying so), the loop goes on.
+
+    The loop calls :meth:`tick` (and :meth:`final`), which only append to a queue and never
+    raise; :meth:`close` writes the rest and an ``end`` record and waits for the thread.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        header: JournalHeader,
+        *,
+        max_bytes: int,
+        flush_interval_s: float = 0.5,
+        max_pending: int = 20_000,
+    ) -> None:
+        if max_bytes <= 0:
+            raise ValueError(f"max_bytes: must be > 0, got {max_bytes}")
+        if not flush_interval_s > 0:
+            raise ValueError(f"flush_interval_s: must be > 0, got {flush_interval_s}")
+        self.path = Path(path)
+        self._header = header
+        self._max_bytes = max_bytes
+        self._flush_interval_s = flush_interval_s
+        self._max_pending = max_pending
+        self._queue: deque[Record] = deque()
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._closing = False
+        self._active = False
+        self._failed = False
+        self._thread: threading.Thread | None = None
+        self._file: Any = None
+        self._size = 0
+        self._segment = 0
+        self._taken = 0
+        self._last_k = -1
+        self.records = 0
+        """Records written to disk so far (headers included)."""
+        self.bytes_written = 0
+        """Bytes written to disk so far, over all segments."""
+        self.cpu_s = 0.0
+        """CPU time the background thread spent encoding and writing records (s)."""
+        self._file_records = 0
+
+    @property
+    def active(self) -> bool:
+        """Whether records are still being taken (False after an error, overflow or close)."""
+        return self._active
+
+    @property
+    def failed(self) -> bool:
+        """Whether an I/O error turned the journal off."""
+        return self._failed
+
+    def open(self) -> bool:
+        """Open the file and start the writer thread; on an I/O error log it and return False."""
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            if self.path.exists():
+                os.replace(self.path, rotated_path(self.path))
+            self._file = open(self.path, "wb")  # noqa: SIM115 - owned by the writer thread
+            self._write(encode_record(self._header))
+        except OSError as error:
+            self._fail(error)
+            return False
+        self._active = True
+        self._thread = threading.Thread(target=self._run, name="rpic_can-journal", daemon=True)
+        self._thread.start()
+        return True
+
+    # -- the loop's side -----------------------------------------------------------------
+    def tick(self, entry: TickEntry) -> None:
+        """Queue one tick (called by the loop; never blocks on I/O, never raises)."""
+        if self._active:
+            self._taken += 1
+            self._last_k = entry.k
+            self._put(entry)
+
+    def final(self, entry: FinalEntry) -> None:
+        """Queue the shutdown request (never raises)."""
+        if self._active:
+            self._put(entry)
+
+    def _put(self, record: Record) -> None:
+        with self._lock:
+            behind = len(self._queue)
+            if behind < self._max_pending:
+                self._queue.append(record)
+                return
+            self._active = False
+            ticks = self._taken - 1  # this record is not written
+            overruns = self._last_k - ticks if ticks else 0  # k = ticks before + overruns
+            self._queue.append(EndEntry("journal writer fell behind", ticks, overruns))
+        self._wake.set()
+        _LOG.error(
+            "journal %s: the writer fell %d records behind; journal stopped, the service goes on",
+            self.path,
+            behind,
+        )
+
+    def close(self, *, reason: str, ticks: int, overruns: int, timeout_s: float = 2.0) -> None:
+        """Write what is queued and an ``end`` record, close the file (waits ≤ ``timeout_s``)."""
+        with self._lock:
+            if self._active:
+                self._queue.append(EndEntry(reason, ticks, overruns))
+            self._active = False
+            self._closing = True
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            if self._thread.is_alive():
+                _LOG.error("journal %s: not flushed within %g s on close", self.path, timeout_s)
+                return
+        self._close_file()
+
+    # -- the writer thread -----------------------------------------------------------------
+    def _run(self) -> None:
+        while True:
+            self._wake.wait(self._flush_interval_s)
+            self._wake.clear()
+            with self._lock:
+                records = list(self._queue)
+                self._queue.clear()
+                closing = self._closing
+            if records and not self._failed:
+                cpu0 = time.thread_time()
+                self._flush(records)
+                self.cpu_s += time.thread_time() - cpu0
+            if closing or self._failed:
+                return
+
+    def _flush(self, records: list[Record]) -> None:
+        lines: list[bytes] = []
+        first_k: int | None = None
+        try:
+            for i, record in enumerate(records):
+                lines.append(encode_record(record))
+                if first_k is None and isinstance(record, TickEntry):
+                    first_k = record.k
+                if i % 16 == 15:
+                    time.sleep(0)  # let the control loop have the GIL between records
+        except Exception as error:  # a record that cannot be encoded must not stop the loop
+            self._fail(error)
+            return
+        chunk = b"".join(lines)
+        try:
+            if self._size + len(chunk) > self._max_bytes and self._file_records > 1:
+                self._rotate(first_k)
+            self._write(chunk, len(lines))
+            self._file.flush()
+        except OSError as error:
+            self._fail(error)
+
+    def _rotate(self, first_k: int | None) -> None:
+        self._file.close()
+        os.replace(self.path, rotated_path(self.path))
+        self._segment += 1
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed on the next rotation/close
+        self._size = self._file_records = 0
+        self._write(encode_record(replace(self._header, segment=self._segment, first_k=first_k)))
+
+    def _write(self, data: bytes, records: int = 1) -> None:
+        self._file.write(data)
+        self._size += len(data)
+        self.bytes_written += len(data)
+        self.records += records
+        self._file_records += records
+
+    def _fail(self, error: Exception) -> None:
+        if self._failed:
+            return
+        self._failed = True
+        self._active = False
+        detail = error.strerror if isinstance(error, OSError) and error.strerror else error
+        _LOG.error("journal %s: %s; journal off, the service goes on", self.path, detail)
+        with self._lock:
+            self._queue.clear()
+        self._close_file()
+
+    def _close_file(self) -> None:
+        if self._file is None:
+            return
+        file, self._file = self._file, None
+        with contextlib.suppress(OSError):
+            file.flush()
+            os.fsync(file.fileno())
+        with contextlib.suppress(OSError):
+            file.close()
+
+
+# ---------------------------------------------------------------------------------- reading
+class Journal:
+    """A journal opened for reading: its header now, its records as one streaming pass.
+
+    Open it with :func:`read_journal`. Iterating yields every :class:`TickEntry` in order,
+    over all files; afterwards :attr:`final` and :attr:`end` hold the shutdown request and the
+    clean-close record (None if absent) and :attr:`warnings` what was tolerated. Lines are
+    checked as they are read, so iteration may raise :class:`JournalError`.
+
+    Attributes:
+        paths: the files, oldest segment first.
+        header: the first file's header.
+    """
+
+    def __init__(self, paths: tuple[Path, ...], headers: tuple[JournalHeader, ...]) -> None:
+        self.paths = paths
+        self.header = headers[0]
+        self.final: FinalEntry | None = None
+        self.end: EndEntry | None = None
+        self.warnings: list[str] = []
+        self._consumed = False
+
+    @property
+    def from_start(self) -> bool:
+        """Whether the journal begins with the run's first segment (segment 0)."""
+        return self.header.segment == 0
+
+    def __iter__(self) -> Iterator[TickEntry]:
+        if self._consumed:
+            raise RuntimeError("a Journal is read in one pass; open it again to re-read")
+        self._consumed = True
+        last_k: int | None = None
+        for index, path in enumerate(self.paths):
+            if index and (self.final is not None or self.end is not None):
+                raise JournalError(f"{path}: {self.paths[index - 1]} already ended the run")
+            for where, record in _records(path, self.warnings):
+                if isinstance(record, TickEntry):
+                    if last_k is not None and record.k <= last_k:
+                        raise JournalError(f"{where}: k={record.k} does not follow k={last_k}")
+                    if self.final is not None or self.end is not None:
+                        raise JournalError(f"{where}: a tick after the run ended")
+                    last_k = record.k
+                    yield record
+                elif isinstance(record, FinalEntry):
+                    self.final = record
+                else:
+                    self.end = record
+        if self.end is None:
+            self.warnings.append(
+                f"{self.paths[-1]}: no end record: the daemon did not close the journal "
+                "(killed, crashed, or still running)"
+            )
+
+
+def looks_like_journal(path: Path) -> bool:
+    """Whether ``path`` starts like a journal (a JSON object), judging by its first bytes."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(64).lstrip()
+    except OSError:
+        return False
+    return head.startswith(b"{")
+
+
+def read_journal(paths: Path | str | Sequence[Path | str]) -> Journal:
+    """Open a journal: one file, or the files of one run oldest first (``PATH.1 PATH``).
+
+    Reads and checks each file's header now; the records are read when iterated.
+
+    Raises:
+        JournalError: a file is missing, unreadable or has no valid header, or the files are
+            not consecutive segments of one run (each message names the file and line).
+    """
+    files = (paths,) if isinstance(paths, Path | str) else tuple(paths)
+    if not files:
+        raise JournalError("no journal file given")
+    resolved = tuple(Path(p) for p in files)
+    headers = tuple(_read_header(p) for p in resolved)
+    first = headers[0]
+    for i in range(1, len(resolved)):
+        path, header = resolved[i], headers[i]
+        if header.run_id != first.run_id:
+            raise JournalError(
+                f"{path}: run {header.run_id} is not the run of {resolved[0]} ({first.run_id})"
+            )
+        if header.segment != first.segment + i:
+            raise JournalError(
+                f"{path}: segment {header.segment} does not follow {resolved[i - 1]} "
+                f"(segment {headers[i - 1].segment}); give the files oldest first"
+            )
+    return Journal(resolved, headers)
+
+
+def _open(path: Path) -> Any:
+    try:
+        return open(path, "rb")
+    except FileNotFoundError:
+        raise JournalError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise JournalError(f"{path}: is a directory, not a journal") from None
+    except OSError as error:
+        raise JournalError(f"{path}: cannot be read: {error.strerror}") from None
+
+
+def _read_header(path: Path) -> JournalHeader:
+    with _open(path) as fh:
+        try:
+            raw = fh.readline()
+        except OSError as error:
+            raise JournalError(f"{path}: cannot be read: {error.strerror}") from None
+    where = f"{path} line 1"
+    if not raw.strip():
+        raise JournalError(f"{where}: empty, not a journal")
+    try:
+        obj = json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise JournalError(f"{where}: not a journal header (not JSON: {error})") from None
+    if not isinstance(obj, dict) or obj.get("type") != "header":
+        kind = obj.get("type") if isinstance(obj, dict) else type(obj).__name__
+        raise JournalError(f"{where}: the first line must be a journal header, got {kind!r}")
+    return _parse_header(obj, where)
+
+
+def _records(path: Path, warnings: list[str]) -> Iterator[tuple[str, Body]]:
+    """The records after the header, with where they are; a bad last line is a warning."""
+    with _open(path) as fh:
+        fh.readline()  # the header, checked by read_journal
+        number = 1
+        pending: tuple[int, bytes] | None = None
+        while True:
+            try:
+                raw = fh.readline()
+            except OSError as error:
+                raise JournalError(f"{path}: cannot be read: {error.strerror}") from None
+            if pending is not None:
+                record = _record(path, *pending, last=not raw, warnings=warnings)
+                if record is not None:
+                    yield record
+            if not raw:
+                return
+            number += 1
+            pending = (number, raw)
+
+
+def _record(
+    path: Path, number: int, raw: bytes, *, last: bool, warnings: list[str]
+) -> tuple[str, Body] | None:
+    where = f"{path} line {number}"
+    try:
+        obj = json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        if last:
+            warnings.append(
+                f"{where}: truncated last line ignored ({error}); the daemon was probably "
+                "stopped mid-write"
+            )
+            return None
+        raise JournalError(f"{where}: not a JSON object: {error}") from None
+    if not isinstance(obj, dict):
+        raise JournalError(f"{where}: expected a JSON object, got {type(obj).__name__}")
+    kind = obj.get("type")
+    if kind == "tick":
+        return where, _parse_tick(obj, where)
+    if kind == "final":
+        return where, FinalEntry(
+            reason=_get(obj, "reason", str, where),
+            now_s=_float(obj, "now_s", where),
+            torque=_parse_sent(_get(obj, "torque", dict, where), f"{where}: torque"),
+        )
+    if kind == "end":
+        return where, EndEntry(
+            reason=_get(obj, "reason", str, where),
+            ticks=_get(obj, "ticks", int, where),
+            overruns=_get(obj, "overruns", int, where),
+        )
+    if kind == "header":
+        raise JournalError(f"{where}: a second header inside one file")
+    raise JournalError(f"{where}: unknown record type {kind!r}")
+
+
+def _get(obj: Mapping[str, Any], key: str, kind: type[Any], where: str) -> Any:
+    if key not in obj:
+        raise JournalError(f"{where}: {key}: missing")
+    value = obj[key]
+    ok = isinstance(value, kind) and not (kind is int and isinstance(value, bool))
+    if not ok:
+        raise JournalError(
+            f"{where}: {key}: expected {kind.__name__}, got {type(value).__name__} {value!r:.40}"
+        )
+    return value
+
+
+def _float(obj: Mapping[str, Any], key: str, where: str) -> float:
+    value = obj.get(key)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise JournalError(f"{where}: {key}: expected a number, got {value!r:.40}")
+    return float(value)
+
+
+def _hex(text: Any, where: str) -> bytes:
+    if not isinstance(text, str):
+        raise JournalError(f"{where}: expected a hex string, got {text!r:.40}")
+    try:
+        return bytes.fromhex(text)
+    except ValueError:
+        raise JournalError(f"{where}: not hex: {text!r:.40}") from None
+
+
+def _parse_header(obj: Mapping[str, Any], where: str) -> JournalHeader:
+    if obj.get("format") != FORMAT:
+        raise JournalError(f"{where}: format: expected {FORMAT!r}, got {obj.get('format')!r}")
+    version = _get(obj, "version", int, where)
+    if version != VERSION:
+        raise JournalError(
+            f"{where}: version: this rpic_can reads journal version {VERSION}, got {version}"
+        )
+    first_k = obj.get("first_k")
+    if first_k is not None and (isinstance(first_k, bool) or not isinstance(first_k, int)):
+        raise JournalError(f"{where}: first_k: expected an int or null, got {first_k!r:.40}")
+    environment = _get(obj, "environment", dict, where)
+    return JournalHeader(
+        run_id=_get(obj, "run_id", str, where),
+        segment=_get(obj, "segment", int, where),
+        first_k=first_k,
+        package_version=_get(obj, "package_version", str, where),
+        environment={str(k): str(v) for k, v in environment.items()},
+        dbc_sha256=_get(obj, "dbc_sha256", str, where),
+        started_utc=_get(obj, "started_utc", str, where),
+        started_monotonic_s=_float(obj, "started_monotonic_s", where),
+        config=_get(obj, "config", dict, where),
+        version=version,
+    )
+
+
+def _parse_sent(obj: Mapping[str, Any], where: str) -> SentFrame:
+    counter = _get(obj, "counter", int, where)
+    if not 0 <= counter <= 15:
+        raise JournalError(f"{where}: counter: {counter} is outside 0..15")
+    signals = _get(obj, "signals", dict, where)
+    for name, value in signals.items():
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise JournalError(f"{where}: signals.{name}: expected a number, got {value!r:.40}")
+    return SentFrame(
+        counter=counter,
+        signals=signals,
+        data=_hex(obj.get("data"), f"{where}: data"),
+        sent=_get(obj, "sent", bool, where),
+    )
+
+
+_FAULTS = {code.name.lower(): code for code in FaultCode if code is not FaultCode.NONE}
+
+
+def _parse_tick(obj: Mapping[str, Any], where: str) -> TickEntry:
+    k = _get(obj, "k", int, where)
+    where = f"{where} (k={k})"
+    frames: list[Frame] = []
+    for i, item in enumerate(_get(obj, "frames", list, where)):
+        at = f"{where}: frames[{i}]"
+        if not isinstance(item, list) or len(item) != 3:
+            raise JournalError(f"{at}: expected [id, data hex, stamp], got {item!r:.60}")
+        arbitration_id, data, stamp = item
+        if isinstance(arbitration_id, bool) or not isinstance(arbitration_id, int):
+            raise JournalError(f"{at}: id: expected an int, got {arbitration_id!r:.40}")
+        if isinstance(stamp, bool) or not isinstance(stamp, int | float):
+            raise JournalError(f"{at}: stamp: expected a number, got {stamp!r:.40}")
+        frames.append((arbitration_id, _hex(data, f"{at}: data"), float(stamp)))
+    forced: list[ForcedFault] = []
+    for i, item in enumerate(obj.get("forced", [])):
+        at = f"{where}: forced[{i}]"
+        if not isinstance(item, dict) or item.get("at") not in ("before", "after"):
+            raise JournalError(f"{at}: expected {{'at': 'before'|'after', 'fault': name}}")
+        fault = _FAULTS.get(str(item.get("fault")))
+        if fault is None:
+            raise JournalError(
+                f"{at}: fault: unknown {item.get('fault')!r}; known: {sorted(_FAULTS)}"
+            )
+        forced.append(ForcedFault(item["at"], fault))
+    status = obj.get("status")
+    return TickEntry(
+        k=k,
+        now_s=_float(obj, "now_s", where),
+        lateness_s=_float(obj, "lateness_s", where),
+        frames=tuple(frames),
+        forced=tuple(forced),
+        torque=_parse_sent(_get(obj, "torque", dict, where), f"{where}: torque"),
+        status=None
+        if status is None
+        else _parse_sent(_get(obj, "status", dict, where), f"{where}: status"),
+    )

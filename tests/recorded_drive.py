@@ -1,0 +1,156 @@
+"""One real drive with the tick journal on, shared by test_journal.py and test_replay.py.
+
+The unmodified :class:`~rpic_can.service.CruiseService` runs its real-time loop on python-can's
+virtual bus against the simulated car (:mod:`sim.ecu`, a thread), with a python-can
+``can.Logger`` recording the bus as a candump ``-L`` log beside it. The drive: the driver
+drives by hand, engages at 12 m/s, the FL wheel sensor starts lying (+3 m/s), a tick stalls
+for 0.2 s (LOOP_OVERRUN forced before the next tick), the driver re-engages, ten-odd sends fail
+(BUS_FAULT forced after a tick), the driver re-engages and finally brakes. The journal's
+``max_bytes`` is set so that it rotates once: ``journal.jsonl.1`` (segment 0) and
+``journal.jsonl`` (segment 1).
+
+Run once per test session (:func:`recorded_drive` is cached) in a temporary directory that
+lives until the interpreter exits.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+
+from rpic_can.config import ServiceConfig, parse_config
+from rpic_can.cruise import TickResult
+from rpic_can.sdnotify import Notifier
+from rpic_can.service import CruiseService
+from sim.ecu import DriverEvent, DriverScript, SensorAttack, VehicleEcu, run_realtime
+
+DURATION_S = 9.5
+STALL_AT_TICK = 500  # ~5.0 s: engaged, FL attacked
+STALL_S = 0.2
+FAIL_SENDS_TICKS = range(700, 722)  # ~7.2 s: re-engaged after the overrun fault
+MAX_BYTES = 200 * 1024  # the drive writes ~300 kB: exactly one rotation
+
+SCRIPT = DriverScript(
+    initial_speed_mps=5.0,
+    events=(
+        DriverEvent(0.3, driver_speed_mps=9.0),
+        DriverEvent(2.5, engage=True, set_speed_mps=12.0),
+        DriverEvent(6.0, engage=True),
+        DriverEvent(8.0, engage=True),
+        DriverEvent(8.8, brake_s=0.5),
+    ),
+)
+ATTACKS = (SensorAttack("FL", "bias", 3.0, start_s=4.0),)
+
+
+@dataclass(frozen=True)
+class Drive:
+    """What the drive left behind.
+
+    Attributes:
+        directory: where its files are.
+        journal: the current journal file (segment 1); ``rotated`` holds segment 0.
+        bus_log: the candump -L log python-can's ``can.Logger`` wrote of the whole bus.
+        config: the service's configuration.
+        results: every tick's :class:`TickResult`, as the daemon's ``on_tick`` saw them.
+        ticks, overruns, tx_errors: the loop's counters at the end.
+    """
+
+    directory: Path
+    journal: Path
+    rotated: Path
+    bus_log: Path
+    config: ServiceConfig
+    results: tuple[TickResult, ...]
+    ticks: int
+    overruns: int
+    tx_errors: int
+
+    @property
+    def journal_files(self) -> list[Path]:
+        """The whole run, oldest segment first."""
+        return [self.rotated, self.journal]
+
+
+@functools.cache
+def recorded_drive() -> Drive:
+    keep: Any = tempfile.TemporaryDirectory(prefix="rpic-drive-")
+    directory = Path(keep.name)
+    _KEEP.append(keep)  # removed when the interpreter exits
+    channel = f"drive-{os.getpid()}-{time.monotonic_ns()}"
+    journal = directory / "journal.jsonl"
+    config = parse_config(
+        {
+            "bus": {"interface": "virtual", "channel": channel},
+            "journal": {"path": str(journal), "max_bytes": MAX_BYTES, "flush_interval_s": 0.25},
+        }
+    )
+    ecu_bus = can.Bus(interface="virtual", channel=channel)
+    service_bus = can.Bus(interface="virtual", channel=channel)
+    log_bus = can.Bus(interface="virtual", channel=channel)
+    bus_log = directory / "bus.log"
+    logger = can.Logger(str(bus_log))
+    log_notifier = can.Notifier(log_bus, [logger], timeout=0.05)
+    results: list[TickResult] = []
+    service = CruiseService(config, service_bus, notifier=Notifier({}), on_tick=results.append)
+
+    original_tick = service.cruise.tick
+    current = [0]
+
+    def tick(snapshot: Any) -> TickResult:
+        result = original_tick(snapshot)
+        current[0] = result.tick
+        if result.tick == STALL_AT_TICK:
+            time.sleep(STALL_S)  # longer than loop.overrun_fault_s (0.1 s)
+        return result
+
+    service.cruise.tick = tick  # type: ignore[method-assign]
+    original_send = service_bus.send
+
+    def send(msg: can.Message, timeout: float | None = None) -> None:
+        if current[0] in FAIL_SENDS_TICKS:
+            raise can.CanOperationError("injected send failure")
+        original_send(msg, timeout)
+
+    service_bus.send = send  # type: ignore[method-assign]
+
+    stop = threading.Event()
+    ecu = threading.Thread(
+        target=run_realtime,
+        args=(VehicleEcu(SCRIPT, attacks=ATTACKS, seed=1), ecu_bus, DURATION_S + 5.0),
+        kwargs={"stop": stop},
+        daemon=True,
+    )
+    ecu.start()
+    try:
+        service.run(DURATION_S)
+    finally:
+        stop.set()
+        ecu.join(5.0)
+        time.sleep(0.1)  # let the logger take the last frames
+        log_notifier.stop()
+        logger.stop()
+        for bus in (ecu_bus, service_bus, log_bus):
+            bus.shutdown()
+    return Drive(
+        directory=directory,
+        journal=journal,
+        rotated=journal.with_name(journal.name + ".1"),
+        bus_log=bus_log,
+        config=config,
+        results=tuple(results),
+        ticks=service.stats.ticks,
+        overruns=service.stats.overruns,
+        tx_errors=service.stats.tx_errors,
+    )
+
+
+_KEEP: list[Any] = []

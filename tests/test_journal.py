@@ -1,0 +1,530 @@
+"""The tick journal: what the daemon writes, that it never hurts the loop, and how it reads back."""
+
+from __future__ import annotations
+
+import errno
+import json
+import logging
+import math
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from recorded_drive import FAIL_SENDS_TICKS, STALL_AT_TICK, Drive, recorded_drive
+
+from rpic_can.codec import Codec
+from rpic_can.config import ConfigError, load_config, parse_config
+from rpic_can.journal import (
+    FORMAT,
+    EndEntry,
+    FinalEntry,
+    ForcedFault,
+    JournalError,
+    JournalHeader,
+    JournalWriter,
+    SentFrame,
+    TickEntry,
+    encode_record,
+    read_journal,
+    rotated_path,
+)
+from rpic_can.safety import FaultCode
+from rpic_can.sdnotify import Notifier
+from rpic_can.service import CruiseService, journal_header
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def drive() -> Drive:
+    return recorded_drive()
+
+
+def header(**changes: Any) -> JournalHeader:
+    base = journal_header(parse_config({}), 100.0)
+    return JournalHeader(**{**base.__dict__, **changes})
+
+
+def tick_entry(k: int, *, frames: int = 3) -> TickEntry:
+    data = bytes(range(8))
+    return TickEntry(
+        k=k,
+        now_s=100.0 + k * 0.01,
+        lateness_s=1e-4,
+        frames=tuple((0x0A0 + i, data, 100.0 + k * 0.01 - 0.005) for i in range(frames)),
+        forced=(),
+        torque=SentFrame(k % 16, {"TORQUE_REQUEST": 0.0, "REQUEST_ACTIVE": 0}, data, True),
+    )
+
+
+def lines(path: Path) -> list[dict[str, Any]]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+# ---------------------------------------------------------------------------------- config
+def test_journal_is_off_by_default_and_in_the_example_config() -> None:
+    assert parse_config({}).journal.path is None
+    example = (ROOT / "service" / "rpic-can.toml").read_text()
+    assert "[journal]" in example and "max_bytes" in example
+    assert load_config(ROOT / "service" / "rpic-can.toml").journal == parse_config({}).journal
+
+
+@pytest.mark.parametrize(
+    ("section", "path", "reason"),
+    [
+        ({"path": ""}, "journal.path", "must name a file"),
+        ({"path": "logs/.."}, "journal.path", "must name a file"),
+        ({"max_bytes": 1000}, "journal.max_bytes", "greater than or equal to 65536"),
+        ({"flush_interval_s": 0}, "journal.flush_interval_s", "greater than 0"),
+        ({"flush_interval_s": 60}, "journal.flush_interval_s", "less than or equal to 10"),
+        ({"paht": "x.jsonl"}, "journal.paht", "Extra inputs"),
+    ],
+)
+def test_bad_journal_values_are_named(section: dict[str, Any], path: str, reason: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_config({"journal": section}, "test.toml")
+    assert any(p == path and reason in r for p, r in info.value.errors), info.value.errors
+
+
+# ---------------------------------------------------------------------------------- records
+finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@given(
+    k=st.integers(0, 2**40),
+    now=finite,
+    late=finite,
+    stamps=st.lists(finite, max_size=6),
+    payload=st.binary(max_size=8),
+    torque=st.floats(-5000, 5000),
+)
+def test_a_tick_record_reads_back_identical(
+    tmp_path_factory: pytest.TempPathFactory,
+    k: int,
+    now: float,
+    late: float,
+    stamps: list[float],
+    payload: bytes,
+    torque: float,
+) -> None:
+    entry = TickEntry(
+        k=k,
+        now_s=now,
+        lateness_s=late,
+        frames=tuple((0x0A0 + i, payload, s) for i, s in enumerate(stamps)),
+        forced=(
+            ForcedFault("before", FaultCode.LOOP_OVERRUN),
+            ForcedFault("after", FaultCode.BUS_FAULT),
+        ),
+        torque=SentFrame(3, {"TORQUE_REQUEST": torque, "REQUEST_ACTIVE": 1}, payload, False),
+        status=SentFrame(15, {"STATE": 2, "ALPHA": 0.6303}, payload, True),
+    )
+    path = tmp_path_factory.mktemp("rec") / "j.jsonl"
+    path.write_bytes(encode_record(header()) + encode_record(entry))
+    journal = read_journal(path)
+    assert list(journal) == [entry]  # floats, bytes and faults exactly as written
+
+
+def test_the_header_carries_the_config_and_reads_back(tmp_path: Path) -> None:
+    config = parse_config({"controller": {"window": 30}, "bus": {"channel": "vcan0"}})
+    h = journal_header(config, 12.5)
+    path = tmp_path / "j.jsonl"
+    path.write_bytes(encode_record(h))
+    obj = lines(path)[0]
+    assert obj["type"] == "header" and obj["format"] == FORMAT and obj["version"] == 1
+    assert obj["config"]["controller"]["max_condition"] == "Infinity"  # strict JSON
+    journal = read_journal(path)
+    assert parse_config(dict(journal.header.config)) == config
+    assert journal.header.environment["numpy"] and len(journal.header.dbc_sha256) == 64
+    assert list(journal) == [] and journal.end is None
+    assert any("no end record" in w for w in journal.warnings)
+
+
+# ---------------------------------------------------------------------------------- the drive
+def test_the_drive_journals_every_tick_its_faults_and_what_it_sent(drive: Drive) -> None:
+    journal = read_journal(drive.journal_files)
+    ticks = list(journal)
+    assert journal.header.segment == 0 and journal.header.first_k == 0
+    assert parse_config(dict(journal.header.config)) == drive.config
+    assert len(ticks) == drive.ticks == len(drive.results)
+    # k skips the deadlines missed during the stall, and only there.
+    ks = [t.k for t in ticks]
+    assert ks[0] == 0 and ks[-1] == drive.ticks - 1 + drive.overruns
+    assert drive.overruns >= 15  # 0.2 s stall at 100 Hz
+    # Forced faults: the overrun before the tick after the stall, send failures after a tick.
+    forced = [(i, f) for i, t in enumerate(ticks) for f in t.forced]
+    assert (STALL_AT_TICK + 1, ForcedFault("before", FaultCode.LOOP_OVERRUN)) in forced
+    after = [i for i, f in forced if f == ForcedFault("after", FaultCode.BUS_FAULT)]
+    assert after and all(i in FAIL_SENDS_TICKS for i in after)
+    failed = [i for i, t in enumerate(ticks) if not t.torque.sent]
+    assert failed == list(FAIL_SENDS_TICKS)
+    # Counters advance per request, sent or not; a status frame on every tenth k.
+    assert all(t.torque.counter == i % 16 for i, t in enumerate(ticks))
+    assert all((t.status is not None) == (t.k % 10 == 0) for t in ticks)
+    assert sum(len(t.frames) for t in ticks) > 3 * len(ticks)
+    codec = Codec()
+    for t, r in zip(ticks, drive.results, strict=True):
+        assert codec.decode(0x100, t.torque.data).signals == {
+            "TORQUE_REQUEST": r.command.torque_nm,
+            "REQUEST_ACTIVE": int(r.command.active),
+        }
+        assert t.now_s == r.time_s
+    # The run's end: the final inactive request, then a clean close.
+    assert journal.final is not None and journal.final.reason == "stopped"
+    assert journal.final.torque.signals == {"TORQUE_REQUEST": 0.0, "REQUEST_ACTIVE": 0}
+    assert journal.final.torque.counter == drive.ticks % 16
+    assert journal.end == EndEntry("stopped", drive.ticks, drive.overruns)
+    assert journal.warnings == []
+
+
+def test_the_journal_says_what_the_bus_saw(drive: Drive) -> None:
+    """An independent witness: python-can's logger on the same bus."""
+    journal = read_journal(drive.journal_files)
+    sent = [t.torque.data for t in journal if t.torque.sent]
+    assert journal.final is not None
+    sent.append(journal.final.torque.data)
+    on_bus = [bytes(m.data) for m in can.LogReader(str(drive.bus_log)) if m.arbitration_id == 0x100]
+    assert on_bus == sent
+    logged = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(drive.bus_log))]
+    ecu_frames = [f for f in logged if f[0] not in (0x100, 0x300)]
+    drained = [(i, d) for t in read_journal(drive.journal_files) for i, d, _ in t.frames]
+    assert drained == ecu_frames[: len(drained)]  # every frame, in order, none invented
+    # Left over: what the car sent after the last tick (while the service shut down), and at
+    # most a tick's worth that arrived during the last tick, before the final request.
+    final_at = max(n for n, f in enumerate(logged) if f[0] == 0x100)
+    before_final = sum(f[0] not in (0x100, 0x300) for f in logged[:final_at])
+    assert 0 <= before_final - len(drained) <= 5, (before_final, len(drained), len(ecu_frames))
+
+
+def test_the_drive_rotated_once_into_two_segments(drive: Drive) -> None:
+    old, new = lines(drive.rotated), lines(drive.journal)
+    assert drive.rotated.stat().st_size <= 200 * 1024
+    assert old[0]["segment"] == 0 and new[0]["segment"] == 1
+    assert old[0]["run_id"] == new[0]["run_id"]
+    first_new = next(r for r in new if r["type"] == "tick")
+    last_old = [r for r in old if r["type"] == "tick"][-1]
+    assert new[0]["first_k"] == first_new["k"] > last_old["k"]
+    assert new[0]["config"] == old[0]["config"]
+    assert old[-1]["type"] == "tick" and [r["type"] for r in new[-2:]] == ["final", "end"]
+    # Bytes per tick, for docs/replay.md's size estimate.
+    ticks = sum(r["type"] == "tick" for r in old + new)
+    size = drive.rotated.stat().st_size + drive.journal.stat().st_size
+    assert 150 < size / ticks < 700
+
+
+# ---------------------------------------------------------------------------------- writer
+def test_an_existing_journal_is_kept_as_path_1(tmp_path: Path) -> None:
+    path = tmp_path / "j.jsonl"
+    path.write_text("previous run\n")
+    writer = JournalWriter(path, header(), max_bytes=1 << 20)
+    assert writer.open()
+    writer.tick(tick_entry(0))
+    writer.close(reason="stopped", ticks=1, overruns=0)
+    assert rotated_path(path).read_text() == "previous run\n"
+    assert [r["type"] for r in lines(path)] == ["header", "tick", "end"]
+
+
+def test_rotation_keeps_one_older_segment_and_each_file_has_a_header(tmp_path: Path) -> None:
+    path = tmp_path / "j.jsonl"
+    writer = JournalWriter(path, header(), max_bytes=64 * 1024, flush_interval_s=0.01)
+    assert writer.open()
+    for k in range(1500):  # ~500 kB: several rotations
+        writer.tick(tick_entry(k))
+        if k % 50 == 0:
+            time.sleep(0.02)
+    writer.close(reason="stopped", ticks=1500, overruns=0)
+    old, new = lines(rotated_path(path)), lines(path)
+    assert path.stat().st_size <= 64 * 1024 and rotated_path(path).stat().st_size <= 64 * 1024
+    assert new[0]["segment"] == old[0]["segment"] + 1 >= 2
+    assert new[-1] == {"type": "end", "reason": "stopped", "ticks": 1500, "overruns": 0}
+    ks = [r["k"] for r in old + new if r["type"] == "tick"]
+    assert ks == list(range(ks[0], 1500)) and new[0]["first_k"] == new[1]["k"]
+    both = read_journal([rotated_path(path), path])
+    assert [t.k for t in both] == ks and not both.from_start
+    with pytest.raises(JournalError, match="oldest first"):
+        read_journal([path, rotated_path(path)])
+
+
+def test_a_write_error_is_logged_once_and_turns_the_journal_off(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    writer = JournalWriter(tmp_path / "j.jsonl", header(), max_bytes=1 << 20, flush_interval_s=0.01)
+    assert writer.open()
+    writer._file.close()
+
+    class Full:
+        def write(self, data: bytes) -> int:
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def flush(self) -> None:
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def fileno(self) -> int:
+            raise OSError(errno.EBADF, "closed")
+
+        def close(self) -> None:
+            pass
+
+    writer._file = Full()
+    with caplog.at_level(logging.ERROR, logger="rpic_can.journal"):
+        for k in range(200):
+            writer.tick(tick_entry(k))  # never raises
+            time.sleep(0.001)
+        writer.close(reason="stopped", ticks=200, overruns=0)
+    assert writer.failed and not writer.active
+    errors = [r for r in caplog.records if r.levelno == logging.ERROR]
+    assert len(errors) == 1 and "No space left on device" in errors[0].getMessage()
+
+
+def test_the_loop_never_waits_for_a_stalled_disk(tmp_path: Path) -> None:
+    writer = JournalWriter(tmp_path / "j.jsonl", header(), max_bytes=1 << 20, flush_interval_s=0.01)
+    assert writer.open()
+    real = writer._file
+    stalled = threading.Event()
+
+    class Slow:
+        def write(self, data: bytes) -> int:
+            stalled.set()
+            time.sleep(0.5)  # an SD card in trouble
+            return int(real.write(data))
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(real, name)
+
+    writer._file = Slow()
+    writer.tick(tick_entry(0))
+    assert stalled.wait(2.0)
+    worst = 0.0
+    for k in range(1, 300):
+        t0 = time.perf_counter()
+        writer.tick(tick_entry(k))
+        worst = max(worst, time.perf_counter() - t0)
+    assert worst < 0.005, f"tick() took {worst * 1e3:.1f} ms while the disk stalled"
+    writer.close(reason="stopped", ticks=300, overruns=0, timeout_s=5.0)
+    assert [t.k for t in read_journal(tmp_path / "j.jsonl")] == list(range(300))
+
+
+def test_a_writer_that_falls_behind_stops_the_journal_with_an_end_record(tmp_path: Path) -> None:
+    path = tmp_path / "j.jsonl"
+    writer = JournalWriter(path, header(), max_bytes=1 << 20, flush_interval_s=5.0, max_pending=50)
+    assert writer.open()
+    for k in range(80):
+        writer.tick(tick_entry(k))
+    assert not writer.active and not writer.failed
+    writer.close(reason="stopped", ticks=80, overruns=0)
+    journal = read_journal(path)
+    assert [t.k for t in journal] == list(range(50))
+    assert journal.end is not None and "fell behind" in journal.end.reason
+    assert journal.end.ticks == 50
+
+
+def test_a_journal_that_cannot_be_opened_does_not_stop_the_service(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    blocker = tmp_path / "not-a-directory"
+    blocker.write_text("")
+    config = parse_config(
+        {
+            "bus": {"interface": "virtual", "channel": f"jfail-{time.monotonic_ns()}"},
+            "journal": {"path": str(blocker / "journal.jsonl")},
+        }
+    )
+    service = CruiseService(config, notifier=Notifier({}))
+    with caplog.at_level(logging.ERROR, logger="rpic_can.journal"):
+        service.run(0.5)
+    assert service.stats.ticks >= 40
+    assert service.journal is not None and service.journal.failed
+    assert sum(r.name == "rpic_can.journal" for r in caplog.records) == 1
+
+
+def test_the_service_writes_header_ticks_final_and_end_without_a_vehicle(tmp_path: Path) -> None:
+    path = tmp_path / "j.jsonl"
+    config = parse_config(
+        {
+            "bus": {"interface": "virtual", "channel": f"jquiet-{time.monotonic_ns()}"},
+            "journal": {"path": str(path)},
+        }
+    )
+    service = CruiseService(config, notifier=Notifier({}))
+    service.run(0.5)
+    records = lines(path)
+    assert [r["type"] for r in records[:2]] == ["header", "tick"]
+    assert [r["type"] for r in records[-2:]] == ["final", "end"]
+    assert sum(r["type"] == "tick" for r in records) == service.stats.ticks
+    assert records[-2]["torque"]["counter"] == service.stats.ticks % 16
+    assert service.journal is not None and service.journal.records == len(records)
+
+
+# ---------------------------------------------------------------------------------- reading
+def test_a_truncated_last_line_is_skipped_with_a_warning(drive: Drive, tmp_path: Path) -> None:
+    data = drive.rotated.read_bytes()  # segment 0 ends in the middle of the run: no end record
+    cut = tmp_path / "cut.jsonl"
+    cut.write_bytes(data[: len(data) - 40])  # SIGKILL mid-write
+    journal = read_journal(cut)
+    ticks = list(journal)
+    full = list(read_journal(drive.rotated))
+    assert ticks == full[:-1]
+    assert any(
+        "truncated last line" in w and f"line {len(full) + 1}" in w for w in journal.warnings
+    )
+    assert any("no end record" in w for w in journal.warnings)
+
+
+def bad_journal(tmp_path: Path, drive: Drive, line: int, edit: Any) -> Path:
+    records = drive.rotated.read_text().splitlines()
+    records[line - 1] = edit(records[line - 1])
+    path = tmp_path / "bad.jsonl"
+    path.write_text("\n".join(records) + "\n")
+    return path
+
+
+def retype(text: str, key: str, value: Any) -> str:
+    obj = json.loads(text)
+    obj[key] = value
+    return json.dumps(obj)
+
+
+@pytest.mark.parametrize(
+    ("line", "edit", "message"),
+    [
+        (40, lambda s: s[:30], "line 40: not a JSON object"),
+        (40, lambda s: "[1, 2]", "line 40: expected a JSON object, got list"),
+        (40, lambda s: retype(s, "type", "tock"), "line 40: unknown record type 'tock'"),
+        (40, lambda s: retype(s, "k", "x"), "line 40: k: expected int"),
+        (40, lambda s: retype(s, "now_s", None), "now_s: expected a number"),
+        (40, lambda s: retype(s, "frames", [[160, "zz", 1.0]]), "frames[0]: data: not hex"),
+        (40, lambda s: retype(s, "frames", [[160, "00"]]), "frames[0]: expected [id, data hex"),
+        (
+            40,
+            lambda s: retype(s, "forced", [{"at": "before", "fault": "gremlins"}]),
+            "forced[0]: fault: unknown 'gremlins'",
+        ),
+        (40, lambda s: retype(s, "k", 3), "k=3 does not follow"),
+        (1, lambda s: retype(s, "version", 99), "line 1: version: this rpic_can reads"),
+        (1, lambda s: retype(s, "format", "csv"), "line 1: format: expected"),
+        (1, lambda s: retype(s, "type", "tick"), "line 1: the first line must be a journal header"),
+        (1, lambda s: "not json", "line 1: not a journal header"),
+        (3, lambda s: retype(s, "type", "header"), "line 3: a second header"),
+    ],
+)
+def test_malformed_journals_are_rejected_naming_line_and_field(
+    drive: Drive, tmp_path: Path, line: int, edit: Any, message: str
+) -> None:
+    path = bad_journal(tmp_path, drive, line, edit)
+    with pytest.raises(JournalError, match=r".*") as info:
+        list(read_journal(path))
+    assert str(path) in str(info.value) and message in str(info.value), str(info.value)
+
+
+def test_missing_and_empty_files(tmp_path: Path) -> None:
+    with pytest.raises(JournalError, match="no such file"):
+        read_journal(tmp_path / "missing.jsonl")
+    empty = tmp_path / "empty.jsonl"
+    empty.write_text("")
+    with pytest.raises(JournalError, match="empty, not a journal"):
+        read_journal(empty)
+    with pytest.raises(JournalError, match="is a directory"):
+        read_journal(tmp_path)
+
+
+def test_segments_of_different_runs_are_not_joined(drive: Drive, tmp_path: Path) -> None:
+    other = tmp_path / "other.jsonl"
+    other.write_bytes(encode_record(header(segment=1)) + encode_record(tick_entry(10_000)))
+    with pytest.raises(JournalError, match="is not the run of"):
+        read_journal([drive.rotated, other])
+
+
+def test_nothing_after_the_run_ended(tmp_path: Path) -> None:
+    path = tmp_path / "j.jsonl"
+    final = FinalEntry("stopped", 1.0, tick_entry(0).torque)
+    path.write_bytes(encode_record(header()) + encode_record(final) + encode_record(tick_entry(1)))
+    with pytest.raises(JournalError, match="a tick after the run ended"):
+        list(read_journal(path))
+
+
+def test_non_finite_config_values_survive_the_header(tmp_path: Path) -> None:
+    config = parse_config({"controller": {"max_condition": 1e12}})
+    h = journal_header(config, 1.0)
+    assert math.isinf(parse_config({}).controller.max_condition)
+    path = tmp_path / "j.jsonl"
+    path.write_bytes(encode_record(h))
+    assert parse_config(dict(read_journal(path).header.config)).controller.max_condition == 1e12
+
+
+# ---------------------------------------------------------------------------------- shutdown
+HARNESS = ROOT / "tests" / "service_harness.py"
+
+
+def harness_config(tmp_path: Path, journal: Path) -> Path:
+    path = tmp_path / "rpic-can.toml"
+    path.write_text(
+        f'[bus]\ninterface = "virtual"\nchannel = "jsig-{time.monotonic_ns()}"\n'
+        f'[journal]\npath = "{journal}"\n'
+    )
+    return path
+
+
+def journaled_requests(journal: Any) -> list[tuple[int, float]]:
+    sent = [t.torque for t in journal if t.torque.sent]
+    assert journal.final is not None
+    sent.append(journal.final.torque)
+    return [(int(s.signals["REQUEST_ACTIVE"]), float(s.signals["TORQUE_REQUEST"])) for s in sent]
+
+
+def test_sigterm_flushes_the_journal_ending_with_the_final_inactive_request(
+    tmp_path: Path,
+) -> None:
+    path, record = tmp_path / "journal.jsonl", tmp_path / "frames.json"
+    proc = subprocess.Popen(
+        [sys.executable, str(HARNESS), str(harness_config(tmp_path, path)), str(record)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    assert proc.stdout is not None
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.append(proc.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(60)  # "engaged", once the first active request is on the bus
+    if lines != ["engaged\n"]:
+        proc.kill()
+        pytest.fail(f"the harness never engaged: {proc.communicate(timeout=30)}")
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    journal = read_journal(path)
+    on_bus = [(f["active"], f["torque"]) for f in json.loads(record.read_text())]
+    assert journaled_requests(journal) == on_bus  # every request on the bus, the last one too
+    assert on_bus[-1] == (0, 0.0) and sum(a for a, _ in on_bus) > 20
+    assert journal.final is not None and journal.final.reason == "stopped"
+    assert journal.end is not None and journal.end.reason == "stopped"
+    assert journal.warnings == []
+
+
+def test_an_internal_error_still_journals_the_final_request(tmp_path: Path) -> None:
+    path, record = tmp_path / "journal.jsonl", tmp_path / "frames.json"
+    proc = subprocess.run(
+        [sys.executable, str(HARNESS), str(harness_config(tmp_path, path)), str(record),
+         "raise-at-tick", "400"],
+        capture_output=True, text=True, cwd=ROOT, timeout=90, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    journal = read_journal(path)
+    ticks = list(journal)
+    assert len(ticks) == 400  # the tick that raised sent nothing and is not in the journal
+    assert journal.final is not None and journal.final.reason == "internal error"
+    assert journal.final.torque.counter == 400 % 16
+    assert journal.end is not None and journal.end.reason == "internal error"
+    on_bus = [(f["active"], f["torque"]) for f in json.loads(record.read_text())]
+    assert [(int(t.torque.signals["REQUEST_ACTIVE"]), float(t.torque.signals["TORQUE_REQUEST"]))
+            for t in ticks] + [(0, 0.0)] == on_bus  # fmt: skip
