@@ -1,0 +1,678 @@
+"""Re-run the service's decisions offline, tick by tick, from a tick journal or a bus log.
+
+From a tick journal (:mod:`rpic_can.journal`) the replay is exact: a fresh
+:class:`~rpic_can.validity.Receiver` and :class:`~rpic_can.cruise.CruiseControl`, built from
+the configuration in the journal's header (or one given instead), are fed each tick's drained
+frames with their receive stamps and evaluated at the tick's time; the faults the daemon forced
+are forced at the same points (loop overrun before the tick, send failures after it); the
+request and status frames are encoded with the same counters. Nothing on that path reads a
+clock or draws a random number (the controller's start-up excitation is a fixed pattern), so
+the replayed frames equal the journaled ones byte for byte, and any difference means the inputs,
+the configuration or the code differ from what the daemon ran. Floating-point results can
+differ in the last bits across numpy/BLAS builds or CPUs; the header records the versions and
+the replay says when they differ.
+
+From a plain bus log (candump ``-L`` ``.log``, ``.asc``, ``.blf``, anything
+:class:`can.LogReader` reads) the replay is approximate: the log does not say which frames each
+tick drained, when exactly each tick ran, or which faults the loop forced. Ticks are then
+reconstructed either from the daemon's own TORQUE_REQUEST frames as tick markers (the frames
+logged before the k-th request make up tick k, evaluated at that request's timestamp) or at the
+configured rate from the first frame; frames on the daemon's own ids (TORQUE_REQUEST,
+RPIC_STATUS) are not fed. The faults the loop forced (loop overrun, send failures, internal
+error) are taken from the daemon's RPIC_STATUS frames when the log has them: a status frame
+reporting one while the replay is not in FAULT forces it before the next tick (so up to a status
+period late). The replayed request is compared with the request seen on the bus at that tick
+(its signals: torque and active bit) and the share of equal ticks reported.
+
+The replay functions are pure (no clock, no bus); :func:`read_bus_log` is the only reader here.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final, Literal
+
+from rpic_can.codec import Codec, default_dbc_path
+from rpic_can.config import ServiceConfig, parse_config
+from rpic_can.cruise import (
+    CruiseControl,
+    TickResult,
+    request_signals,
+    status_signals,
+    validity_config,
+)
+from rpic_can.journal import (
+    ForcedFault,
+    Frame,
+    Journal,
+    current_environment,
+    file_sha256,
+)
+from rpic_can.safety import INACTIVE, FaultCode, GateState
+from rpic_can.validity import Receiver
+
+__all__ = [
+    "TICK_COLUMNS",
+    "BusFrame",
+    "BusLogError",
+    "Replay",
+    "ReplaySummary",
+    "ReplayTick",
+    "has_torque_requests",
+    "read_bus_log",
+    "replay_bus_log",
+    "replay_journal",
+    "tick_row",
+]
+
+BusTicks = Literal["markers", "rate"]
+
+TICK_COLUMNS: Final = (
+    "k",
+    "time_s",
+    "t_s",
+    "frames",
+    "forced",
+    "state",
+    "fault",
+    "trusted_mask",
+    "estimate_mps",
+    "alpha",
+    "reference_mps",
+    "set_speed_mps",
+    "applied_nm",
+    "torque_nm",
+    "active",
+    "logged_torque_nm",
+    "logged_active",
+    "match",
+    "status_match",
+    "request_hex",
+    "logged_hex",
+)
+"""The per-tick output columns (CSV header; JSON Lines keys)."""
+
+
+class BusLogError(ValueError):
+    """A bus log cannot be read; the message names the file and the frame."""
+
+
+@dataclass(frozen=True)
+class BusFrame:
+    """A classic 11-bit frame from a bus log: id, payload and timestamp (s, the log's clock)."""
+
+    arbitration_id: int
+    data: bytes
+    timestamp_s: float
+
+
+@dataclass(frozen=True)
+class ReplayTick:
+    """What the service decides on one replayed tick, and how it compares with the record.
+
+    Attributes:
+        k: tick index (journal: the daemon's; bus log: counted from 0).
+        time_s: the tick's time (journal: monotonic s; bus log: the log's timestamps).
+        t_s: seconds since the first replayed tick.
+        frames: frames fed this tick.
+        forced: faults forced this tick, e.g. ``("loop_overrun@before",)``.
+        state, fault, trusted_mask, estimate_mps, alpha, reference_mps, set_speed_mps,
+        applied_nm: as in :class:`~rpic_can.cruise.TickResult` (trusted sensors as status bits).
+        torque_nm, active: the replayed torque request.
+        data: the replayed TORQUE_REQUEST payload.
+        logged_torque_nm, logged_active, logged_data: the request the record holds for this
+            tick (None when it holds none, or a bus frame could not be decoded).
+        request_match: journal: the payloads are equal; bus log: torque and active bit are
+            equal; None when there is nothing to compare.
+        status_match: journal, on status ticks: the RPIC_STATUS payloads are equal (and a
+            status frame is due exactly on the ticks the journal has one); else None.
+    """
+
+    k: int
+    time_s: float
+    t_s: float
+    frames: int
+    forced: tuple[str, ...]
+    state: GateState
+    fault: FaultCode
+    trusted_mask: int
+    estimate_mps: float
+    alpha: float
+    reference_mps: float
+    set_speed_mps: float
+    applied_nm: float
+    torque_nm: float
+    active: bool
+    data: bytes
+    logged_torque_nm: float | None
+    logged_active: bool | None
+    logged_data: bytes | None
+    request_match: bool | None
+    status_match: bool | None = None
+
+    @property
+    def matches(self) -> bool | None:
+        """False if anything compared differs, True if all compared is equal, None if none."""
+        verdicts = [v for v in (self.request_match, self.status_match) if v is not None]
+        return all(verdicts) if verdicts else None
+
+
+@dataclass
+class ReplaySummary:
+    """Counts over a replay, filled in as its ticks are produced.
+
+    Attributes:
+        source: ``journal`` or ``bus-log``.
+        exact: whether equality is expected tick for tick (a journal from its first segment).
+        notes: what the reader should know (approximations, version differences, warnings).
+        ticks: ticks replayed; compared / equal: ticks with a record to compare / equal to it.
+        status_compared / status_equal: the same for the status frames (journal only).
+        active_equal: compared ticks whose active bit equals the record's.
+        torque_diff_max_nm / torque_diff_rms_nm: the largest and the rms difference between
+            the replayed and the recorded torque over the compared ticks (N·m).
+        first_difference: the first tick that differs, if any.
+        final_match: journal: the shutdown request equals the replayed one (None: not in it).
+        clean_stop: journal: the run stopped cleanly (not an internal error, not killed).
+    """
+
+    source: Literal["journal", "bus-log"]
+    exact: bool
+    notes: list[str] = field(default_factory=list)
+    ticks: int = 0
+    compared: int = 0
+    equal: int = 0
+    status_compared: int = 0
+    status_equal: int = 0
+    active_equal: int = 0
+    torque_diff_max_nm: float = 0.0
+    _torque_diff_sq: float = 0.0
+    first_difference: ReplayTick | None = None
+    final_match: bool | None = None
+    clean_stop: bool = False
+
+    @property
+    def equal_fraction(self) -> float:
+        """Share of the compared ticks whose request equals the record (NaN if none)."""
+        return self.equal / self.compared if self.compared else math.nan
+
+    @property
+    def torque_diff_rms_nm(self) -> float:
+        """Root-mean-square torque difference over the compared ticks (N·m; NaN if none)."""
+        return math.sqrt(self._torque_diff_sq / self.compared) if self.compared else math.nan
+
+    @property
+    def differs(self) -> bool:
+        """Whether any compared tick (or, after a clean stop, the final request) differs."""
+        final_bad = self.final_match is False and self.clean_stop
+        return self.first_difference is not None or final_bad
+
+    def count(self, tick: ReplayTick) -> None:
+        self.ticks += 1
+        if tick.request_match is not None:
+            self.compared += 1
+            self.equal += tick.request_match
+            self.active_equal += tick.active == tick.logged_active
+            if tick.logged_torque_nm is not None:
+                diff = abs(tick.torque_nm - tick.logged_torque_nm)
+                self.torque_diff_max_nm = max(self.torque_diff_max_nm, diff)
+                self._torque_diff_sq += diff * diff
+        if tick.status_match is not None:
+            self.status_compared += 1
+            self.status_equal += tick.status_match
+        if tick.matches is False and self.first_difference is None:
+            self.first_difference = tick
+
+
+class Replay:
+    """One pass over a replay: iterate it for the :class:`ReplayTick` rows, in order.
+
+    Attributes:
+        summary: counts so far; complete once the iteration has ended.
+        config: the configuration replayed with.
+        source_name: what was replayed (file names), for headers.
+    """
+
+    def __init__(
+        self,
+        ticks: Iterator[ReplayTick],
+        summary: ReplaySummary,
+        config: ServiceConfig,
+        source_name: str,
+    ) -> None:
+        self._ticks = ticks
+        self.summary = summary
+        self.config = config
+        self.source_name = source_name
+
+    def __iter__(self) -> Iterator[ReplayTick]:
+        for tick in self._ticks:
+            self.summary.count(tick)
+            yield tick
+
+    def run(self) -> list[ReplayTick]:
+        """Every tick, as a list (for tests and small runs; large runs should iterate)."""
+        return list(self)
+
+
+class _Engine:
+    """A fresh receiver and cruise control that run ticks as the daemon's loop does."""
+
+    def __init__(self, config: ServiceConfig) -> None:
+        self.config = config
+        self.codec = Codec()
+        self.receiver = Receiver(self.codec, validity_config(config))
+        self.cruise = CruiseControl(config)
+        self.torque_counter = 0
+        self.status_counter = 0
+        self.ticks_run = 0
+        self.overrun_offset = 0
+        self.ticks_per_status = config.loop.ticks_per_status
+
+    def tick(
+        self, k: int, now_s: float, frames: Iterable[Frame], forced: tuple[ForcedFault, ...]
+    ) -> tuple[TickResult, bytes, dict[str, float | int] | None]:
+        """Run one tick; returns the result, the request payload and the status signals due."""
+        for f in forced:
+            if f.at == "before":
+                self.cruise.force_fault(now_s, f.fault)
+        for arbitration_id, data, stamp in frames:
+            self.receiver.feed(arbitration_id, data, stamp)
+        result = self.cruise.tick(self.receiver.evaluate(now_s))
+        data = self.codec.encode(
+            "TORQUE_REQUEST", request_signals(result.command), self.torque_counter
+        )
+        self.torque_counter = (self.torque_counter + 1) % 16
+        for f in forced:
+            if f.at == "after":
+                self.cruise.force_fault(now_s, f.fault)
+        status = None
+        if k % self.ticks_per_status == 0:
+            # The loop's k is the ticks run before this one plus the overruns so far.
+            status = status_signals(result, k - self.ticks_run + self.overrun_offset)
+        self.ticks_run += 1
+        return result, data, status
+
+    def encode_status(self, signals: dict[str, float | int]) -> bytes:
+        data = self.codec.encode("RPIC_STATUS", signals, self.status_counter)
+        self.status_counter = (self.status_counter + 1) % 16
+        return data
+
+
+def _row(
+    k: int,
+    t0: float,
+    frames: int,
+    forced: tuple[ForcedFault, ...],
+    result: TickResult,
+    data: bytes,
+    logged: tuple[float | None, bool | None, bytes | None],
+    request_match: bool | None,
+    status_match: bool | None,
+) -> ReplayTick:
+    return ReplayTick(
+        k=k,
+        time_s=result.time_s,
+        t_s=result.time_s - t0,
+        frames=frames,
+        forced=tuple(f"{f.fault.name.lower()}@{f.at}" for f in forced),
+        state=result.state,
+        fault=result.fault,
+        trusted_mask=result.trusted_mask,
+        estimate_mps=result.estimate_mps,
+        alpha=result.alpha,
+        reference_mps=result.reference_mps,
+        set_speed_mps=result.set_speed_mps,
+        applied_nm=result.applied_nm,
+        torque_nm=result.command.torque_nm,
+        active=result.command.active,
+        data=data,
+        logged_torque_nm=logged[0],
+        logged_active=logged[1],
+        logged_data=logged[2],
+        request_match=request_match,
+        status_match=status_match,
+    )
+
+
+# ---------------------------------------------------------------------------------- journal
+def replay_journal(journal: Journal, config: ServiceConfig | None = None) -> Replay:
+    """Replay a tick journal; ``config`` replaces the one in its header when given.
+
+    Raises:
+        ConfigError: the header's configuration is not valid (for this version of rpic_can).
+    """
+    header = journal.header
+    first = journal.paths[0]
+    notes: list[str] = []
+    if config is None:
+        config = parse_config(dict(header.config), f"{first} line 1 (the header's config)")
+        notes.append("configuration from the journal's header")
+    else:
+        notes.append("configuration given instead of the journal's")
+    exact = journal.from_start
+    if not exact:
+        notes.append(
+            f"APPROXIMATE: {first} is segment {header.segment} of its run (starts at "
+            f"k={header.first_k}); the service's state before it is not in the journal, so "
+            "the replay starts from a fresh state and may differ until it has caught up"
+        )
+    env = current_environment()
+    changed = [
+        f"{name} {header.environment[name]} -> {env.get(name, 'absent')}"
+        for name in sorted(header.environment)
+        if header.environment[name] != env.get(name, "absent")
+    ]
+    if changed:
+        notes.append(
+            "recorded with other versions (" + ", ".join(changed) + "): floating-point "
+            "results may differ in the last bits"
+        )
+    if header.dbc_sha256 != file_sha256(default_dbc_path()):
+        notes.append("the daemon used a different DBC: frames may decode and encode differently")
+    summary = ReplaySummary("journal", exact, notes)
+    engine = _Engine(config)
+    return Replay(
+        _journal_ticks(journal, engine, summary),
+        summary,
+        config,
+        " ".join(str(p) for p in journal.paths),
+    )
+
+
+def _journal_ticks(
+    journal: Journal, engine: _Engine, summary: ReplaySummary
+) -> Iterator[ReplayTick]:
+    t0 = math.nan
+    status_synced = journal.from_start
+    for entry in journal:
+        if engine.ticks_run == 0:
+            t0 = entry.now_s
+            if not journal.from_start:
+                engine.torque_counter = entry.torque.counter  # a mid-run segment
+        result, data, status = engine.tick(entry.k, entry.now_s, entry.frames, entry.forced)
+        status_match: bool | None = None
+        if status is not None:
+            if not status_synced and entry.status is not None:
+                # A mid-run segment: take the daemon's status counter and overrun count.
+                logged_overruns = int(entry.status.signals.get("OVERRUNS", 0))
+                engine.status_counter = entry.status.counter
+                engine.overrun_offset = logged_overruns - int(status["OVERRUNS"])
+                status = {**status, "OVERRUNS": logged_overruns}
+                status_synced = True
+            replayed_status = engine.encode_status(status)
+            status_match = entry.status is not None and entry.status.data == replayed_status
+        elif entry.status is not None:
+            status_match = False  # the journal has a status frame on a tick that sends none
+        logged = entry.torque
+        yield _row(
+            entry.k,
+            t0,
+            len(entry.frames),
+            entry.forced,
+            result,
+            data,
+            (
+                float(logged.signals.get("TORQUE_REQUEST", math.nan)),
+                bool(logged.signals.get("REQUEST_ACTIVE", 0)),
+                logged.data,
+            ),
+            logged.data == data,
+            status_match,
+        )
+    final = journal.final
+    if final is not None:
+        expected = engine.codec.encode(
+            "TORQUE_REQUEST", request_signals(INACTIVE), engine.torque_counter
+        )
+        summary.final_match = final.torque.data == expected
+        summary.clean_stop = final.reason == "stopped" and journal.end is not None
+        if not summary.final_match:
+            summary.notes.append(
+                f"the final request differs: journal {final.torque.data.hex()}, replayed "
+                f"{expected.hex()}"
+                + (
+                    ""
+                    if summary.clean_stop
+                    else f" (the run ended by {final.reason!r}: its "
+                    "last tick may have been cut short after sending)"
+                )
+            )
+    elif summary.exact:
+        summary.notes.append("the journal has no final request (the daemon did not stop cleanly)")
+    summary.notes.extend(journal.warnings)
+
+
+# ---------------------------------------------------------------------------------- bus log
+def read_bus_log(path: Path) -> Iterator[BusFrame]:
+    """The classic 11-bit data frames of a bus log, in file order (via :class:`can.LogReader`).
+
+    Error, remote, extended-id and FD frames are skipped, as the daemon's receive side skips
+    them. A candump ``.log`` whose last line is cut short is read up to that line.
+
+    Raises:
+        BusLogError: the file is missing, of an unknown format, or a frame cannot be read.
+    """
+    import can
+
+    path = Path(path)
+    if not path.is_file():
+        raise BusLogError(f"{path}: no such file")
+    try:
+        reader = can.LogReader(str(path))
+    except (ValueError, OSError) as error:
+        raise BusLogError(f"{path}: cannot be read as a bus log: {error}") from None
+    count = 0
+    try:
+        for msg in reader:
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+                count += 1
+                continue
+            count += 1
+            yield BusFrame(int(msg.arbitration_id), bytes(msg.data), float(msg.timestamp))
+    except (ValueError, OSError, IndexError, KeyError, EOFError) as error:
+        if path.suffix == ".log" and _is_last_line(path, count):
+            return  # a capture cut short mid-line: the frames before it stand
+        raise BusLogError(f"{path}: frame {count + 1} cannot be read: {error}") from None
+    finally:
+        stop = getattr(reader, "stop", None)
+        if stop is not None:
+            stop()
+
+
+def _is_last_line(path: Path, frames_read: int) -> bool:
+    try:
+        with open(path, "rb") as fh:
+            lines = sum(1 for line in fh if line.strip())
+    except OSError:
+        return False
+    return frames_read == lines - 1
+
+
+def has_torque_requests(frames: Iterable[BusFrame]) -> bool:
+    """Whether the log holds the daemon's TORQUE_REQUEST frames (stops at the first)."""
+    request_id = Codec().spec("TORQUE_REQUEST").frame_id
+    return any(f.arbitration_id == request_id for f in frames)
+
+
+def replay_bus_log(
+    frames: Iterable[BusFrame],
+    config: ServiceConfig,
+    ticks: BusTicks = "markers",
+    *,
+    source_name: str = "bus log",
+) -> Replay:
+    """Replay a bus log (approximate; see the module docstring).
+
+    Args:
+        frames: the log's frames in file order (:func:`read_bus_log`).
+        config: the service configuration to replay with.
+        ticks: ``markers``: one tick per TORQUE_REQUEST frame of the daemon; ``rate``: ticks
+            at the configured rate from the first frame.
+    """
+    if ticks not in ("markers", "rate"):
+        raise ValueError(f"ticks: expected 'markers' or 'rate', got {ticks!r}")
+    how = (
+        "one tick per TORQUE_REQUEST frame on the bus (the frames before it make up the tick)"
+        if ticks == "markers"
+        else f"ticks at the configured {config.loop.rate_hz:g} Hz from the first frame"
+    )
+    notes = [
+        f"APPROXIMATE: replayed from a bus log, {how}; the log does not say which frames each "
+        "tick drained or when exactly it ran, and shows the faults the loop forced (overruns, "
+        "send failures) only through its 10 Hz status frames, so ticks may differ although "
+        "nothing is wrong",
+        "compared: the torque and active bit of the request seen on the bus at that tick",
+    ]
+    summary = ReplaySummary("bus-log", False, notes)
+    engine = _Engine(config)
+    body = _marker_ticks(frames, engine) if ticks == "markers" else _rate_ticks(frames, engine)
+    return Replay(body, summary, config, source_name)
+
+
+def _decoded_request(
+    codec: Codec, frame: BusFrame
+) -> tuple[float | None, bool | None, bytes | None]:
+    try:
+        signals = codec.decode(frame.arbitration_id, frame.data).signals
+    except ValueError:
+        return None, None, frame.data
+    return float(signals["TORQUE_REQUEST"]), bool(signals["REQUEST_ACTIVE"]), frame.data
+
+
+def _request_match(
+    result: TickResult, logged: tuple[float | None, bool | None, bytes | None]
+) -> bool | None:
+    torque, active, _ = logged
+    if torque is None or active is None:
+        return None
+    return result.command.torque_nm == torque and result.command.active == active
+
+
+def _own_ids(codec: Codec) -> tuple[int, int]:
+    return codec.spec("TORQUE_REQUEST").frame_id, codec.spec("RPIC_STATUS").frame_id
+
+
+_FORCED_CODES: Final = frozenset(
+    {FaultCode.LOOP_OVERRUN, FaultCode.BUS_FAULT, FaultCode.INTERNAL_ERROR}
+)
+"""Fault codes only the loop forces (they cannot come out of a replayed tick by themselves)."""
+
+
+def _forced_from_status(engine: _Engine, frame: BusFrame) -> ForcedFault | None:
+    """The fault to force when the daemon's status reports a forced one the replay lacks."""
+    if engine.cruise.gate.state is GateState.FAULT:
+        return None
+    try:
+        signals = engine.codec.decode(frame.arbitration_id, frame.data).signals
+    except ValueError:
+        return None
+    if int(signals["STATE"]) != GateState.FAULT:
+        return None
+    code = FaultCode(int(signals["FAULT_CODE"]))
+    return ForcedFault("before", code) if code in _FORCED_CODES else None
+
+
+def _marker_ticks(frames: Iterable[BusFrame], engine: _Engine) -> Iterator[ReplayTick]:
+    request_id, status_id = _own_ids(engine.codec)
+    pending: list[Frame] = []
+    forced: tuple[ForcedFault, ...] = ()
+    k = 0
+    t0: float | None = None
+    for frame in frames:
+        if frame.arbitration_id == status_id:
+            fault = _forced_from_status(engine, frame)
+            if fault is not None:
+                forced = (fault,)
+            continue
+        if frame.arbitration_id != request_id:
+            pending.append((frame.arbitration_id, frame.data, frame.timestamp_s))
+            continue
+        now = frame.timestamp_s
+        if t0 is None:
+            t0 = now
+            logged_counter = frame.data[1] & 0x0F if len(frame.data) > 1 else 0
+            engine.torque_counter = logged_counter  # align the counters with the daemon's
+        result, data, _ = engine.tick(k, now, pending, forced)
+        logged = _decoded_request(engine.codec, frame)
+        match = _request_match(result, logged)
+        yield _row(k, t0, len(pending), forced, result, data, logged, match, None)
+        pending, forced = [], ()
+        k += 1
+
+
+def _rate_ticks(frames: Iterable[BusFrame], engine: _Engine) -> Iterator[ReplayTick]:
+    request_id, status_id = _own_ids(engine.codec)
+    tick_s = engine.config.loop.tick_s
+    t0: float | None = None
+    k = 0
+    fed = 0
+    # The last tick run, waiting for its request to show up on the bus.
+    held: tuple[TickResult, bytes, int, tuple[ForcedFault, ...]] | None = None
+    seen: BusFrame | None = None
+    forced: tuple[ForcedFault, ...] = ()
+
+    def emit() -> ReplayTick:
+        assert held is not None and t0 is not None
+        result, data, n, was_forced = held
+        logged = _decoded_request(engine.codec, seen) if seen is not None else (None, None, None)
+        match = _request_match(result, logged)
+        return _row(k - 1, t0, n, was_forced, result, data, logged, match, None)
+
+    for frame in frames:
+        if t0 is None:
+            t0 = frame.timestamp_s
+        while frame.timestamp_s > t0 + k * tick_s:
+            if held is not None:
+                yield emit()
+            result, data, _ = engine.tick(k, t0 + k * tick_s, (), forced)
+            held, seen, fed, forced = (result, data, fed, forced), None, 0, ()
+            k += 1
+        if frame.arbitration_id == request_id:
+            # The request of the tick just run goes out within one tick of its time.
+            if held is not None and seen is None:
+                seen = frame
+            continue
+        if frame.arbitration_id == status_id:
+            fault = _forced_from_status(engine, frame)
+            if fault is not None:
+                forced = (fault,)
+            continue
+        engine.receiver.feed(frame.arbitration_id, frame.data, frame.timestamp_s)
+        fed += 1
+    if held is not None:
+        yield emit()
+
+
+# ---------------------------------------------------------------------------------- output
+def tick_row(tick: ReplayTick) -> dict[str, Any]:
+    """A tick as a flat row (:data:`TICK_COLUMNS`): enum names, hex payloads, None blanks."""
+    return {
+        "k": tick.k,
+        "time_s": tick.time_s,
+        "t_s": round(tick.t_s, 6),
+        "frames": tick.frames,
+        "forced": " ".join(tick.forced),
+        "state": tick.state.name.lower(),
+        "fault": tick.fault.name.lower(),
+        "trusted_mask": tick.trusted_mask,
+        "estimate_mps": _finite_or_none(tick.estimate_mps),
+        "alpha": tick.alpha,
+        "reference_mps": tick.reference_mps,
+        "set_speed_mps": _finite_or_none(tick.set_speed_mps),
+        "applied_nm": _finite_or_none(tick.applied_nm),
+        "torque_nm": tick.torque_nm,
+        "active": int(tick.active),
+        "logged_torque_nm": tick.logged_torque_nm,
+        "logged_active": None if tick.logged_active is None else int(tick.logged_active),
+        "match": None if tick.request_match is None else int(tick.request_match),
+        "status_match": None if tick.status_match is None else int(tick.status_match),
+        "request_hex": tick.data.hex(),
+        "logged_hex": None if tick.logged_data is None else tick.logged_data.hex(),
+    }
+
+
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None

@@ -1,0 +1,360 @@
+"""``rpic-can replay``: the recorded drive re-run offline, tick for tick, and the CLI around it."""
+
+from __future__ import annotations
+
+import bisect
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+from recorded_drive import FAIL_SENDS_TICKS, STALL_AT_TICK, Drive, recorded_drive
+
+from rpic_can.cli import main
+from rpic_can.codec import Codec
+from rpic_can.config import parse_config
+from rpic_can.journal import read_journal
+from rpic_can.replay import (
+    TICK_COLUMNS,
+    BusFrame,
+    read_bus_log,
+    replay_bus_log,
+    replay_journal,
+    tick_row,
+)
+from rpic_can.safety import FaultCode, GateState
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def drive() -> Drive:
+    return recorded_drive()
+
+
+def journal_args(drive: Drive) -> list[str]:
+    return [str(p) for p in drive.journal_files]
+
+
+def run_cli(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    rc = main(["replay", *args])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def comparable(row: dict[str, Any]) -> tuple[Any, ...]:
+    """A row with NaN made comparable."""
+    return tuple("nan" if isinstance(v, float) and math.isnan(v) else v for v in row.values())
+
+
+# ---------------------------------------------------------------------------------- exact
+def test_the_replayed_drive_sends_exactly_what_the_daemon_sent(drive: Drive) -> None:
+    replay = replay_journal(read_journal(drive.journal_files))
+    ticks = replay.run()
+    s = replay.summary
+    assert s.exact and s.source == "journal"
+    assert len(ticks) == drive.ticks
+    mismatched = [t.k for t in ticks if not t.request_match]
+    assert mismatched == [], f"ticks whose request differs: {mismatched[:10]}"
+    assert s.compared == s.equal == drive.ticks
+    assert s.status_compared == s.status_equal == sum(t.k % 10 == 0 for t in ticks) > 80
+    assert s.final_match is True and s.clean_stop and not s.differs
+    assert s.first_difference is None
+    # ... and it is the same decision, not just the same bytes: state, estimate, α, reference.
+    for t, r in zip(ticks, drive.results, strict=True):
+        assert (t.state, t.fault, t.trusted_mask) == (r.state, r.fault, r.trusted_mask)
+        assert t.time_s == r.time_s and t.alpha == r.alpha
+        assert t.reference_mps == r.reference_mps
+        assert t.estimate_mps == r.estimate_mps or (
+            math.isnan(t.estimate_mps) and math.isnan(r.estimate_mps)
+        )
+
+
+def test_the_drive_covers_engagement_attack_overrun_bus_fault_and_brake(drive: Drive) -> None:
+    """The exactness test above is only worth something if the drive did all of this."""
+    ticks = replay_journal(read_journal(drive.journal_files)).run()
+    states = [t.state for t in ticks]
+    engaged = [i for i, s in enumerate(states) if s is GateState.ENGAGED]
+    assert len(engaged) > 300
+    assert ticks[STALL_AT_TICK + 1].fault is FaultCode.LOOP_OVERRUN
+    assert ticks[STALL_AT_TICK + 1].forced == ("loop_overrun@before",)
+    bus_fault = [i for i, t in enumerate(ticks) if "bus_fault@after" in t.forced]
+    assert len(bus_fault) == 1 and bus_fault[0] in FAIL_SENDS_TICKS
+    assert ticks[bus_fault[0] + 1].fault is FaultCode.BUS_FAULT
+    # The FL sensor (+3 m/s) is excluded while it lies and the car is engaged.
+    attacked = [t for i, t in enumerate(ticks) if i in engaged and t.t_s > 4.5]
+    assert attacked and sum(t.trusted_mask & 1 for t in attacked) / len(attacked) < 0.05
+    # Re-engaged twice after the faults, then the brake ends it.
+    entries = [
+        i
+        for i in range(1, len(states))
+        if states[i] is GateState.ENGAGED and states[i - 1] is not GateState.ENGAGED
+    ]
+    assert len(entries) == 3
+    assert states[-1] is GateState.STANDBY and engaged[-1] < len(ticks) - 1
+
+
+def test_replay_is_deterministic_across_runs_and_hash_seeds(drive: Drive, tmp_path: Path) -> None:
+    first = [comparable(tick_row(t)) for t in replay_journal(read_journal(drive.journal_files))]
+    second = [comparable(tick_row(t)) for t in replay_journal(read_journal(drive.journal_files))]
+    assert first == second
+    outputs = []
+    for seed in ("1", "4242"):
+        out = tmp_path / f"seed{seed}.csv"
+        env = {**os.environ, "PYTHONHASHSEED": seed}
+        proc = subprocess.run(
+            [sys.executable, "-m", "rpic_can.cli", "replay", *journal_args(drive), "--out",
+             str(out), "--check"],
+            capture_output=True, text=True, cwd=ROOT, env=env, timeout=180, check=False,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        outputs.append(out.read_bytes())
+    assert outputs[0] == outputs[1]
+
+
+def test_a_different_configuration_is_noticed(drive: Drive) -> None:
+    """The comparison can fail: replaying with other controller settings does not match."""
+    config = parse_config(
+        {**dict(read_journal(drive.journal_files).header.config), "controller": {"window": 12}}
+    )
+    replay = replay_journal(read_journal(drive.journal_files), config)
+    ticks = replay.run()
+    assert replay.summary.differs and replay.summary.equal < len(ticks)
+    first = replay.summary.first_difference
+    assert first is not None and first.state is GateState.ENGAGED
+
+
+def altered_journal(drive: Drive, tmp_path: Path) -> tuple[list[Path], int]:
+    """The journal with one CRUISE_COMMAND frame re-encoded (valid CRC) with the brake pressed,
+    in the first engaged stretch. Returns the files and the k of the altered tick."""
+    codec = Codec()
+    cruise_id = codec.spec("CRUISE_COMMAND").frame_id
+    lines = drive.rotated.read_text().splitlines()
+    engaged_from = next(i for i, r in enumerate(drive.results) if r.state is GateState.ENGAGED)
+    for n, line in enumerate(lines[1:], start=1):
+        obj = json.loads(line)
+        if obj["k"] < drive.results[engaged_from].tick + 100:
+            continue
+        for frame in obj["frames"]:
+            if frame[0] == cruise_id:
+                decoded = codec.decode(cruise_id, bytes.fromhex(frame[1]))
+                signals = {**decoded.signals, "BRAKE_PRESSED": 1}
+                frame[1] = codec.encode("CRUISE_COMMAND", signals, decoded.counter).hex()
+                lines[n] = json.dumps(obj, separators=(",", ":"))
+                altered = tmp_path / "journal.jsonl.1"
+                altered.write_text("\n".join(lines) + "\n")
+                current = tmp_path / "journal.jsonl"
+                current.write_bytes(drive.journal.read_bytes())
+                return [altered, current], obj["k"]
+    raise AssertionError("no cruise command frame while engaged")
+
+
+def test_check_passes_on_the_journal_and_names_the_altered_tick(
+    drive: Drive, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc, out, err = run_cli(capsys, *journal_args(drive), "--check")
+    assert rc == 0, out + err
+    assert f"equal to the record (bytes): {drive.ticks} of {drive.ticks}" in out
+    assert "exact: tick for tick" in out and "final inactive request: equal" in out
+
+    files, k = altered_journal(drive, tmp_path)
+    rc, out, err = run_cli(capsys, *map(str, files), "--check")
+    assert rc == 1, out + err
+    assert f"check failed: the first tick that differs is tick k={k} " in out
+    assert f"first differing tick: k={k} " in out and "replayed standby" in out
+    # Without --check a difference is reported but is not a failure.
+    rc, out, _ = run_cli(capsys, *map(str, files), "--out", str(tmp_path / "x.csv"))
+    assert rc == 0 and f"first differing tick: k={k} " in out
+
+
+# ---------------------------------------------------------------------------------- outputs
+def test_csv_output(drive: Drive, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "ticks.csv"
+    rc, stdout, _ = run_cli(capsys, *journal_args(drive), "--out", str(out))
+    assert rc == 0 and f"ticks written to {out}" in stdout
+    text = out.read_text().splitlines()
+    assert text[0].startswith("# rpic-can replay of ") and "exact: tick for tick" in text[0]
+    body = [line for line in text if not line.startswith("#")]
+    rows = list(csv.DictReader(body))
+    assert tuple(rows[0]) == TICK_COLUMNS and len(rows) == drive.ticks
+    assert {r["match"] for r in rows} == {"1"}
+    assert {r["state"] for r in rows} >= {"standby", "engaged", "fault"}
+    assert rows[STALL_AT_TICK + 1]["forced"] == "loop_overrun@before"
+    engaged = [r for r in rows if r["state"] == "engaged"]
+    assert all(r["active"] == "1" and r["request_hex"] == r["logged_hex"] for r in engaged)
+    assert float(engaged[-1]["alpha"]) < 1.0 and float(engaged[-1]["reference_mps"]) > 10
+
+
+def test_jsonl_output_and_csv_on_stdout(
+    drive: Drive, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "ticks.jsonl"
+    rc, _, _ = run_cli(capsys, *journal_args(drive), "--out", str(out))
+    assert rc == 0
+    records = [json.loads(line) for line in out.read_text().splitlines()]
+    assert records[0]["type"] == "replay" and records[0]["exact"] is True
+    assert records[-1]["type"] == "summary" and records[-1]["equal"] == drive.ticks
+    ticks = [r for r in records if r["type"] == "tick"]
+    assert len(ticks) == drive.ticks and set(ticks[0]) == {"type", *TICK_COLUMNS}
+    rc, stdout, stderr = run_cli(capsys, *journal_args(drive))  # CSV on stdout, summary on stderr
+    assert rc == 0 and stdout.count("\n") == drive.ticks + 3
+    assert "replay of" in stderr and "replay of" not in stdout.split("\n", 1)[1]
+
+
+def test_a_mid_run_segment_replays_approximately(
+    drive: Drive, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    replay = replay_journal(read_journal(drive.journal))
+    ticks = replay.run()
+    assert not replay.summary.exact and any("APPROXIMATE" in n for n in replay.summary.notes)
+    assert ticks[0].k == read_journal(drive.journal).header.first_k
+    assert replay.summary.final_match is True  # the counters are taken over from the segment
+    rc, out, _ = run_cli(capsys, str(drive.journal), "--out", str(tmp_path / "mid.csv"))
+    assert rc == 0 and "APPROXIMATE" in out and "segment 1 of its run" in out
+
+
+# ---------------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda d: [str(d / "missing.jsonl")], "no such file"),
+        (lambda d: [str(d / "missing.log")], "no such file"),
+        (lambda d: [str(_write(d / "x.jsonl", "hello\n"))], "line 1: not a journal header"),
+        (lambda d: [str(_write(d / "x.txt", "hello\n"))], "cannot be read as a bus log"),
+        (lambda d: [str(_write(d / "x.log", "(1.0) vcan0 0A0#00\nnonsense\n(2.0) vcan0\n"))],
+         "frame 2 cannot be read"),
+    ],
+)  # fmt: skip
+def test_bad_logs_exit_2_with_a_message_and_no_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], make: Any, message: str
+) -> None:
+    rc, out, err = run_cli(capsys, *make(tmp_path))
+    assert rc == 2 and message in err, err
+    assert "Traceback" not in out + err
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def test_bad_options_exit_2(
+    drive: Drive, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc, _, err = run_cli(capsys, str(drive.journal), "--out", str(tmp_path / "x.txt"))
+    assert rc == 2 and "--out: expected a .csv or .jsonl" in err
+    bad = _write(tmp_path / "bad.toml", "[loop]\nrate_hz = -1\n")
+    rc, _, err = run_cli(capsys, str(drive.journal), "--config", str(bad))
+    assert rc == 2 and "loop.rate_hz" in err
+    rc, _, err = run_cli(capsys, str(drive.journal), str(drive.bus_log))
+    assert rc == 2 and "give one bus log, or the files of one journal" in err
+    header = json.loads(drive.rotated.read_text().splitlines()[0])
+    header["config"]["loop"]["rate_hz"] = "fast"
+    broken = _write(tmp_path / "broken.jsonl", json.dumps(header) + "\n")
+    rc, _, err = run_cli(capsys, str(broken))
+    assert rc == 2 and "line 1 (the header's config)" in err and "loop.rate_hz" in err
+    corrupt = tmp_path / "corrupt.jsonl"
+    lines = drive.rotated.read_text().splitlines()
+    lines[10] = lines[10][:50]
+    corrupt.write_text("\n".join(lines) + "\n")
+    rc, _, err = run_cli(capsys, str(corrupt), "--check")
+    assert rc == 2 and "line 11: not a JSON object" in err and "Traceback" not in err
+
+
+def test_a_truncated_journal_replays_with_a_warning(
+    drive: Drive, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = drive.rotated.read_bytes()
+    cut = tmp_path / "cut.jsonl"
+    cut.write_bytes(data[:-25])
+    rc, out, _ = run_cli(capsys, str(cut), "--check")
+    assert rc == 0, out  # every complete tick still matches; the run was merely cut short
+    assert "truncated last line ignored" in out and "no end record" in out
+    assert "no final request" in out
+
+
+# ---------------------------------------------------------------------------------- bus logs
+def test_a_candump_log_replays_approximately_and_says_so(
+    drive: Drive, capsys: pytest.CaptureFixture[str]
+) -> None:
+    replay = replay_bus_log(read_bus_log(drive.bus_log), drive.config, "markers")
+    ticks = replay.run()
+    s = replay.summary
+    assert s.source == "bus-log" and not s.exact
+    assert any(n.startswith("APPROXIMATE") for n in s.notes)
+    on_bus = sum(m.arbitration_id == 0x100 for m in can.LogReader(str(drive.bus_log)))
+    assert len(ticks) == s.compared == on_bus  # one tick per request seen on the bus
+    # Equal until the first frame the daemon got a tick later than the log shows, and the
+    # engagement state all but everywhere: the overrun and bus faults come from the status.
+    assert s.first_difference is None or s.first_difference.k > 100
+    assert s.equal_fraction > 0.4 and s.active_equal / s.compared > 0.95
+    # The daemon's FAULT episodes (the forced overrun and bus faults) are followed, up to a
+    # status period late, although the log does not show the forcing itself.
+    exact = replay_journal(read_journal(drive.journal_files)).run()
+    faulted = [t.t_s for t in exact if t.state is GateState.FAULT]
+    by_time = sorted((t.t_s, t.state) for t in ticks)
+    times = [t for t, _ in by_time]
+    followed = sum(
+        by_time[max(0, bisect.bisect(times, t) - 1)][1] is GateState.FAULT for t in faulted
+    )
+    forced = [(t.k, t.forced) for t in ticks if t.forced]
+    assert len(faulted) > 50 and followed / len(faulted) > 0.7, (followed, len(faulted), forced)
+    rc, out, _ = run_cli(capsys, str(drive.bus_log), "--config", str(_toml(drive)), "--check")
+    assert "(bus-log, APPROXIMATE)" in out and "requests equal to the record (torque" in out
+    assert rc == (1 if s.differs else 0)
+
+
+def _toml(drive: Drive) -> Path:
+    path = drive.directory / "config.toml"
+    path.write_text(f'[bus]\ninterface = "virtual"\nchannel = "{drive.config.bus.channel}"\n')
+    return path
+
+
+def test_a_bus_log_at_the_configured_rate_and_without_the_daemon(
+    drive: Drive, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rate = replay_bus_log(read_bus_log(drive.bus_log), drive.config, "rate")
+    ticks = rate.run()
+    assert abs(len(ticks) - drive.ticks - drive.overruns) < 100  # ~9.5 s at 100 Hz
+    assert rate.summary.compared > 0.9 * len(ticks)
+    assert rate.summary.active_equal / rate.summary.compared > 0.9
+    # A capture of the inputs only (no daemon frames): auto picks the rate, nothing to compare.
+    inputs_only = tmp_path / "inputs.log"
+    with can.Logger(str(inputs_only)) as logger:
+        for msg in can.LogReader(str(drive.bus_log)):
+            if msg.arbitration_id not in (0x100, 0x300):
+                logger.on_message_received(msg)
+    rc, out, err = run_cli(capsys, str(inputs_only), "--out", str(tmp_path / "in.csv"))
+    assert rc == 0, err
+    assert "ticks at the configured 100 Hz" in out and "no request in the record" in out
+    rows = [r for r in (tmp_path / "in.csv").read_text().splitlines() if not r.startswith("#")]
+    states = {r["state"] for r in csv.DictReader(rows)}
+    assert "engaged" in states  # the driver's own engage button is in the inputs
+
+
+def test_a_bus_log_cut_mid_line_is_read_up_to_that_line(tmp_path: Path, drive: Drive) -> None:
+    lines = drive.bus_log.read_text().splitlines()
+    cut = tmp_path / "cut.log"
+    cut.write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:15])  # "(1797146003.12"
+    whole = list(read_bus_log(drive.bus_log))
+    assert list(read_bus_log(cut)) == whole[:-1]
+
+
+def test_bus_log_frames_the_daemon_never_sees_are_skipped(tmp_path: Path) -> None:
+    path = tmp_path / "odd.log"
+    path.write_text(
+        "(1.000000) vcan0 0A0#0011223344556677\n"
+        "(1.001000) vcan0 12345678#00\n"  # extended id
+        "(1.002000) vcan0 0A1#R\n"  # remote frame
+        "(1.003000) vcan0 0A1#0011223344556677\n"
+    )
+    assert list(read_bus_log(path)) == [
+        BusFrame(0x0A0, bytes.fromhex("0011223344556677"), 1.0),
+        BusFrame(0x0A1, bytes.fromhex("0011223344556677"), 1.003),
+    ]
