@@ -66,6 +66,7 @@ __all__ = [
     "LoopStats",
     "journal_header",
     "open_bus",
+    "receive_filters",
     "telemetry_config",
 ]
 
@@ -103,13 +104,34 @@ class BusOpenError(OSError):
     """The configured CAN bus could not be opened; the message names interface and channel."""
 
 
+OWN_MESSAGES = ("TORQUE_REQUEST", "RPIC_STATUS")
+"""The frames the service sends (never received from the bus by it)."""
+
+
+def receive_filters(codec: Codec) -> list[can.typechecking.CanFilter]:
+    """Acceptance filters for the frames the service reads: every catalogue message but its own.
+
+    On SocketCAN they are installed in the kernel (``CAN_RAW_FILTER``), so frames on other ids —
+    a flood of high-priority frames, say — never reach the process, and cost it nothing.
+    """
+    return [
+        {"can_id": spec.frame_id, "can_mask": 0x7FF, "extended": False}
+        for spec in codec.specs
+        if spec.name not in OWN_MESSAGES
+    ]
+
+
 def open_bus(config: ServiceConfig) -> can.BusABC:
-    """Open the configured python-can bus (``socketcan``/``can0`` in a vehicle)."""
+    """Open the configured python-can bus (``socketcan``/``can0`` in a vehicle), receiving only
+    the catalogue's input frames (:func:`receive_filters`)."""
     bus = config.bus
+    filters = receive_filters(Codec())
     try:
         if bus.interface in ("socketcan", "virtual"):  # socketcan: the link owns the bitrate
-            return can.Bus(interface=bus.interface, channel=bus.channel)
-        return can.Bus(interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate)
+            return can.Bus(interface=bus.interface, channel=bus.channel, can_filters=filters)
+        return can.Bus(
+            interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate, can_filters=filters
+        )
     except (OSError, can.CanError, ValueError) as error:
         raise BusOpenError(
             f"cannot open the CAN bus (interface {bus.interface!r}, channel {bus.channel!r}): "
@@ -221,7 +243,7 @@ class CruiseService:
         self._last: TickResult | None = None
         self._status_text = ""
         self._frame_ids = {
-            name: self.codec.spec(name).frame_id for name in ("TORQUE_REQUEST", "RPIC_STATUS")
+            name: self.codec.spec(name).frame_id for name in OWN_MESSAGES
         }
         self.journal: JournalWriter | None = None
 

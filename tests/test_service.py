@@ -186,3 +186,26 @@ def test_a_stalled_tick_counts_overruns_and_latches_the_overrun_fault(
     assert 20 <= service.stats.overruns <= 30
     assert service.cruise.gate.fault is FaultCode.LOOP_OVERRUN
     assert service.stats.ticks < 150 - 20  # the missed ticks were skipped, not made up
+
+
+def test_the_bus_it_opens_receives_only_the_input_frames() -> None:
+    """A flood on an id outside the catalogue (or the service's own ids, sent by someone else)
+    never reaches the service's socket; on SocketCAN the filter sits in the kernel."""
+    from rpic_can.service import open_bus, receive_filters
+
+    codec = Codec()
+    filters = receive_filters(codec)
+    ids = {f["can_id"] for f in filters}
+    own = {codec.spec(n).frame_id for n in ("TORQUE_REQUEST", "RPIC_STATUS")}
+    inputs = {s.frame_id for s in codec.specs} - own
+    assert ids == inputs and len(ids) == 5
+    config = parse_config(
+        {"bus": {"interface": "virtual", "channel": f"filt-{time.monotonic_ns()}"}}
+    )
+    with open_bus(config) as bus, can.Bus(interface="virtual", channel=config.bus.channel) as tx:
+        for arbitration_id in (0x000, 0x7FF, *own, *sorted(inputs)):
+            tx.send(can.Message(arbitration_id=arbitration_id, data=bytes(8), is_extended_id=False))
+        got = []
+        while (msg := bus.recv(timeout=0.2)) is not None:
+            got.append(msg.arbitration_id)
+    assert got == sorted(inputs)
