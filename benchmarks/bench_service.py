@@ -4,7 +4,9 @@ Runs the real CruiseService for ``--duration`` seconds (default 60) against the 
 (a thread in the same process: python-can's virtual bus does not cross processes, so the ECU
 competes with the loop for the GIL — a harder setting than a vehicle, where the other ECUs are
 other computers). Prints tick jitter p50/p99/max, overruns, and CPU time per tick (the loop
-thread's own, and the whole process's). Targets: zero overruns, p99 jitter < 1 ms.
+thread's own, and the whole process's). Targets: zero overruns, p99 jitter < 1 ms. Also the
+pause of one full garbage collection over the service's heap, with the start-up heap thawed
+and frozen (the loop runs frozen: CruiseService.run).
 
     .venv/bin/python benchmarks/bench_service.py [--duration 60] [--telemetry FILE.rrd]
 """
@@ -12,6 +14,7 @@ thread's own, and the whole process's). Targets: zero overruns, p99 jitter < 1 m
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import sys
 import threading
@@ -88,7 +91,29 @@ def main() -> int:
         f"  frames: {stats.rx_frames} received, {stats.tx_frames} sent, "
         f"{stats.tx_errors} send errors"
     )
+    pause_thawed, pause_frozen = gc_pauses_ms(service)
+    print(
+        f"  one full garbage collection over the service's heap: {pause_thawed:.1f} ms thawed, "
+        f"{pause_frozen:.2f} ms with the start-up heap frozen as the loop runs "
+        f"({pause_thawed / max(pause_frozen, 1e-3):.0f}x)"
+    )
     return 0
+
+
+def gc_pauses_ms(service: CruiseService) -> tuple[float, float]:
+    """Median pause of ``gc.collect()`` (ms) with everything thawed, then frozen."""
+    assert service.last_result is not None  # the heap the loop had, still referenced
+    pauses: dict[bool, list[float]] = {False: [], True: []}
+    for frozen in (False, True):
+        gc.collect()
+        if frozen:
+            gc.freeze()
+        for _ in range(5):
+            t = time.perf_counter()
+            gc.collect()
+            pauses[frozen].append((time.perf_counter() - t) * 1e3)
+        gc.unfreeze()
+    return float(np.median(pauses[False])), float(np.median(pauses[True]))
 
 
 if __name__ == "__main__":

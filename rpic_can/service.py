@@ -22,6 +22,7 @@ go to a tick journal (:mod:`rpic_can.journal`) that ``rpic-can replay`` re-runs 
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import math
 import sys
@@ -266,9 +267,16 @@ class CruiseService:
         # thread gets it only after 5 ms. A short interval bounds how late a tick can start.
         switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(min(switch_interval, GIL_SWITCH_INTERVAL_S))
+        # Everything allocated so far (modules, config, codec, numpy, rerun: ~85k objects) lives
+        # as long as the process. A full collection scans it all — about 30 ms on a desktop
+        # core, several ticks — whenever enough new objects survive. Frozen, it is never
+        # scanned again; what the loop allocates is still collected.
+        gc.collect()
+        gc.freeze()
         try:
             self._run(tick_s, duration_s)
         finally:
+            gc.unfreeze()
             sys.setswitchinterval(switch_interval)
 
     def _run(self, tick_s: float, duration_s: float | None) -> None:

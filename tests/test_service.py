@@ -209,3 +209,18 @@ def test_the_bus_it_opens_receives_only_the_input_frames() -> None:
         while (msg := bus.recv(timeout=0.2)) is not None:
             got.append(msg.arbitration_id)
     assert got == sorted(inputs)
+
+
+def test_the_loop_runs_with_the_start_up_heap_frozen_out_of_the_collector() -> None:
+    """A full garbage collection over the start-up heap takes several ticks; while the loop
+    runs that heap is frozen (never scanned again), and it is thawed after."""
+    import gc
+
+    config = parse_config({"bus": {"interface": "virtual", "channel": f"gc-{time.monotonic_ns()}"}})
+    frozen: list[int] = []
+    service = CruiseService(
+        config, notifier=Notifier({}), on_tick=lambda _: frozen.append(gc.get_freeze_count())
+    )
+    service.run(0.2)
+    assert frozen and min(frozen) > 10_000  # modules, numpy, the codec, rerun...
+    assert gc.get_freeze_count() == 0
