@@ -4,7 +4,9 @@ Transport faults, injected beside the genuine traffic:
 
 * ``bad-crc`` — frames on a message's id with a correct layout and counter but a wrong CRC;
 * ``repeat-counter`` — genuine-looking frames (right CRC) whose alive counter repeats;
-* ``flood`` — the highest-priority id (0x000) as fast as the bus takes it;
+* ``flood`` — the highest-priority id (0x000) at ``--rate-hz`` (4000 is what a 500 kbit/s bus
+  carries at most), from the kernel's broadcast manager on SocketCAN; ``inf``: a Python loop
+  as fast as the bus takes it;
 * ``delay`` — a man in the middle that cannot remove frames (CAN is a broadcast bus) but
   records the genuine frames of a message and sends each again ``--delay-s`` later: stale
   values with stale counters beside the live ones.
@@ -17,6 +19,7 @@ in sequence and pass every transport check, which is the point.)
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
@@ -39,7 +42,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--interface", default="socketcan", help="python-can interface")
     p.add_argument("--kind", choices=KINDS, required=True)
     p.add_argument("--message", default="WHEEL_SPEEDS_REAR", help="target message (not flood)")
-    p.add_argument("--rate-hz", type=float, default=20.0, help="injected frames per second")
+    p.add_argument(
+        "--rate-hz",
+        type=float,
+        default=20.0,
+        help="injected frames per second (flood on socketcan: sent by the kernel's broadcast "
+        "manager at this rate; 'inf' for a Python loop as fast as the bus takes)",
+    )
     p.add_argument(
         "--start",
         type=float,
@@ -115,6 +124,20 @@ def _run_delay(args: argparse.Namespace, bus: can.BusABC, stop: threading.Event)
     return sent, failed
 
 
+def _run_cyclic_flood(
+    args: argparse.Namespace, bus: can.BusABC, stop: threading.Event
+) -> tuple[int, int]:
+    """The flood from the kernel: SocketCAN's broadcast manager sends the frame every
+    1/rate s, so the rate does not depend on how fast Python runs (in an emulated VM a Python
+    send loop reaches ~600 frames/s). Returns the frames due in the time it ran."""
+    task = bus.send_periodic(_frame(Codec(), "flood", "", 0), period=1.0 / args.rate_hz)
+    start = time.monotonic()
+    stop.wait(args.duration)
+    elapsed = time.monotonic() - start
+    task.stop()
+    return int(elapsed * args.rate_hz), 0
+
+
 def _run_inject(
     args: argparse.Namespace, bus: can.BusABC, stop: threading.Event
 ) -> tuple[int, int]:
@@ -167,7 +190,12 @@ def run(args: argparse.Namespace) -> int:
         if stop.is_set():
             return 0
         print("attack: injecting", flush=True)
-        run_kind = _run_delay if args.kind == "delay" else _run_inject
+        if args.kind == "delay":
+            run_kind = _run_delay
+        elif args.kind == "flood" and args.rate_hz != math.inf and args.interface == "socketcan":
+            run_kind = _run_cyclic_flood
+        else:
+            run_kind = _run_inject
         sent, failed = run_kind(args, bus, stop)
     finally:
         bus.shutdown()

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import can
 
+from rpic_can.codec import Codec
 from sim.demo import demo_script, parse_attack
 from sim.ecu import REQUEST_TIMEOUT_S, SensorNoise, VehicleEcu, load_script, run_realtime
 
@@ -78,7 +79,13 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as error:
         print(f"vehicle: {error}", file=sys.stderr)
         return 2
-    bus = can.Bus(interface=args.interface, channel=args.channel)
+    # Like a real ECU's acceptance filter (in the kernel on SocketCAN): it reads only the
+    # torque request, so a flood on other ids costs it nothing.
+    request_id = Codec().spec("TORQUE_REQUEST").frame_id
+    only_requests: list[can.typechecking.CanFilter] = [
+        {"can_id": request_id, "can_mask": 0x7FF, "extended": False}
+    ]
+    bus = can.Bus(interface=args.interface, channel=args.channel, can_filters=only_requests)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

@@ -72,3 +72,28 @@ def test_delayed_copies_of_a_message_make_it_invalid_rather_than_stale_but_valid
     assert len(rest) == 50 and {m.arbitration_id for m in rest} == {spec.frame_id}
     with pytest.raises(ValueError, match="delay_s"):
         DelayLine(spec.frame_id, 0.0)
+
+
+def test_cyclic_flood_sends_at_the_asked_rate_until_stopped() -> None:
+    """The flood's cyclic task (the kernel's broadcast manager on SocketCAN; python-can's thread
+    on the virtual bus used here) sends id 0 at --rate-hz for --duration."""
+    import argparse
+    import threading
+    import time
+
+    import can
+
+    from sim.cmd_attack import _run_cyclic_flood
+
+    channel = f"flood-{time.monotonic_ns()}"
+    with (
+        can.Bus(interface="virtual", channel=channel) as tx,
+        can.Bus(interface="virtual", channel=channel) as rx,
+    ):
+        args = argparse.Namespace(rate_hz=200.0, duration=1.0)
+        due, failed = _run_cyclic_flood(args, tx, threading.Event())
+        got = []
+        while (msg := rx.recv(timeout=0.1)) is not None:
+            got.append(msg.arbitration_id)
+    assert 190 <= due <= 215 and failed == 0
+    assert set(got) == {0} and 0.6 * due <= len(got) <= due + 2
