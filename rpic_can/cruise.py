@@ -184,6 +184,45 @@ class CruiseControl:
     def sensors(self) -> tuple[str, ...]:
         return self._sensors
 
+    def warm_up(self) -> None:
+        """Run the numeric path on made-up data, on scratch objects, before the loop starts.
+
+        The first call of each numeric routine (fusion over every number of valid sensors,
+        the α design, the window fit and plan, the reference plan) costs more than later ones:
+        library code is paged in and its symbols bound, and an emulator translates machine code
+        it has not run yet. In the HIL VM that made one tick 0.1–0.2 s late right after the
+        first frames. This instance is not touched: its ticks are the same with or without.
+        """
+        scratch = CruiseControl(self.config)
+        f = self.config.fusion
+        rng = np.random.default_rng(0)
+        for count in range(len(self._sensors), 0, -1):
+            gains, stds = self._gains[:count], self._stds[:count]
+            z = 10.0 * gains + rng.normal(0.0, stds)
+            m_allowed = max_corrupted(count)
+            m = m_allowed if f.max_corrupted is None else min(f.max_corrupted, m_allowed)
+            fuse(
+                z / stds,
+                gains / stds,
+                max_corrupted=m,
+                policy=f.policy,
+                significance=f.significance,
+            )
+        d = self.config.design
+        design = design_alpha(
+            d.alpha_star, d.eta_mps2, d.sigma_mps2, 1e4, d.alpha_max, d.alpha_fallback
+        )
+        controller = scratch.controller
+        scratch.reference.reset(10.0)
+        for k in range(controller.window + 2):
+            speed, torque = 10.0 + 0.01 * k, 100.0 + 10.0 * (k % 3)
+            if k < controller.window // 2:
+                controller.observe(speed, torque if k else None)
+                controller.identify()
+                continue
+            plan = scratch.reference.plan(12.0, controller.horizon, self._period_s)
+            controller.step(speed, design.alpha, plan, applied=torque)
+
     def force_fault(self, now_s: float, fault: FaultCode) -> GateOutput:
         """Latch a fault seen outside the numeric path (internal error, loop overrun)."""
         return self.gate.force_fault(now_s, fault)

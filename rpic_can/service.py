@@ -243,9 +243,7 @@ class CruiseService:
         self._tx_failures = 0
         self._last: TickResult | None = None
         self._status_text = ""
-        self._frame_ids = {
-            name: self.codec.spec(name).frame_id for name in OWN_MESSAGES
-        }
+        self._frame_ids = {name: self.codec.spec(name).frame_id for name in OWN_MESSAGES}
         self.journal: JournalWriter | None = None
 
     # ------------------------------------------------------------------ control
@@ -282,6 +280,9 @@ class CruiseService:
     def _run(self, tick_s: float, duration_s: float | None) -> None:
         self._notifier = can.Notifier(self.bus, [self._queue], timeout=0.05)
         self._open_journal()
+        warm = time.perf_counter()
+        self.cruise.warm_up()
+        log.debug("numeric path warmed up in %.1f ms", (time.perf_counter() - warm) * 1e3)
         watchdog_s = watchdog_interval_s()
         self.notify.ready(self._describe(GateState.OFF, FaultCode.NONE))
         log.info(

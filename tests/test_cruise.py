@@ -172,3 +172,35 @@ def test_a_compromised_sensor_is_excluded_and_tracking_holds(
     assert all(r.state is GateState.ENGAGED for r in late)
     e = errors(rows)[settled(rows)]
     assert np.sqrt(np.mean(e**2)) < 0.25
+
+
+def test_warm_up_leaves_the_decisions_unchanged() -> None:
+    """The service warms the numeric path up before its loop (CruiseControl.warm_up): on the
+    same frames a warmed instance decides exactly what a cold one does."""
+    from rpic_can.codec import Codec
+    from rpic_can.cruise import CruiseControl, validity_config
+    from rpic_can.validity import Receiver
+    from sim.ecu import VehicleEcu
+
+    codec = Codec()
+    ecu = VehicleEcu(DRIVE, codec=codec, seed=1)
+    receiver = Receiver(codec, validity_config(CONFIG))
+    cold, warm = CruiseControl(CONFIG), CruiseControl(CONFIG)
+    warm.warm_up()
+    assert warm.controller.status is ControlStatus.IDLE  # its own controller untouched
+    request_id = codec.spec("TORQUE_REQUEST").frame_id
+    for k in range(round(12.0 / TICK)):
+        now = k * TICK
+        for msg in ecu.frames_due():
+            receiver.feed(msg.arbitration_id, bytes(msg.data), now)
+        snapshot = receiver.evaluate(now)
+        a, b = cold.tick(snapshot), warm.tick(snapshot)
+        assert a == b, f"tick {k}: {a} != {b}"
+        data = codec.encode(
+            "TORQUE_REQUEST",
+            {"TORQUE_REQUEST": a.command.torque_nm, "REQUEST_ACTIVE": int(a.command.active)},
+            k % 16,
+        )
+        ecu.on_frame(request_id, data, now)
+        ecu.advance(TICK)
+    assert a.state is GateState.ENGAGED and a.controller_status is ControlStatus.DESIGNED
