@@ -1,0 +1,84 @@
+"""Tracking error over many seeds: the distribution behind the HIL suite's tracking tolerance.
+
+Runs the HIL cruise drive (``tests/hil/test_hil_cruise.py``: engage at about 5 m/s, 12 -> 15 m/s,
+a 3 % hill, +500 kg, 15 -> 11 m/s) in simulated time with :func:`sim.closed_loop.simulate` —
+the daemon's own CruiseControl, ideal timing — for every seed, with no attack and with the FL
+wheel biased by +2 m/s, in two configurations: the HIL one (20 Hz ticks, 0.1 s control) and
+the production default (100 Hz, 0.1 s). Per run: the largest and the rms |true speed − shaped
+reference| on engaged ticks at least 3 s after an engagement or a set-speed change. Prints the
+median and worst of each over the runs, and the runs beyond 0.6 m/s with the time of their worst
+error. Usage: ``python benchmarks/bench_tracking.py [--seeds N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
+
+from hil.harness import SETTLE_S, hil_config  # noqa: E402
+from hil.test_hil_cruise import CRUISE_S, CRUISE_SCRIPT  # noqa: E402
+
+from rpic_can.config import ServiceConfig, parse_config  # noqa: E402
+from rpic_can.safety import GateState  # noqa: E402
+from sim.closed_loop import SimulatedTick, simulate  # noqa: E402
+from sim.ecu import SensorAttack, script_from_dict  # noqa: E402
+
+
+def settled_errors(rows: list[SimulatedTick]) -> tuple[np.ndarray, np.ndarray]:
+    """(times, errors) on engaged ticks at least SETTLE_S after an engagement or a set change."""
+    times, errors = [], []
+    since, last_set = -math.inf, math.nan
+    for row in rows:
+        r = row.result
+        same = r.set_speed_mps == last_set or (math.isnan(r.set_speed_mps) and math.isnan(last_set))
+        if r.state is not GateState.ENGAGED or not same:
+            since, last_set = r.time_s, r.set_speed_mps
+        if r.state is GateState.ENGAGED and r.time_s - since >= SETTLE_S:
+            times.append(r.time_s)
+            errors.append(row.true_speed_mps - r.reference_mps)
+    return np.array(times), np.array(errors)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--seeds", type=int, default=30, help="seeds per attack case")
+    args = parser.parse_args()
+    script = script_from_dict(tomllib.loads(CRUISE_SCRIPT))
+    configs = {
+        "HIL (20 Hz, 0.1 s control)": parse_config(tomllib.loads(hil_config("vcan0"))),
+        "production (100 Hz, 0.1 s control)": ServiceConfig(),
+    }
+    cases = {"no attack": (), "FL bias +2 m/s": (SensorAttack("FL", "bias", 2.0, 0.0),)}
+    for name, config in configs.items():
+        started = time.perf_counter()
+        worst, rms, beyond = [], [], []
+        for label, attacks in cases.items():
+            for seed in range(args.seeds):
+                rows = simulate(config, script, CRUISE_S, attacks=attacks, seed=seed)
+                t, e = settled_errors(rows)
+                i = int(np.argmax(np.abs(e)))
+                worst.append(abs(e[i]))
+                rms.append(float(np.sqrt(np.mean(e**2))))
+                if abs(e[i]) > 0.6:
+                    beyond.append(f"seed {seed} {label}: {abs(e[i]):.2f} m/s at {t[i]:.1f} s")
+        w, r = np.array(worst), np.array(rms)
+        print(f"{name}: {w.size} runs in {time.perf_counter() - started:.0f} s")
+        print(f"  largest |v - r| per run: median {np.median(w):.2f}, worst {w.max():.2f} m/s")
+        print(f"  rms per run:             median {np.median(r):.3f}, worst {r.max():.3f} m/s")
+        print(f"  runs beyond 0.6 m/s: {len(beyond)}")
+        for line in beyond:
+            print(f"    {line}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

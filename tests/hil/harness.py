@@ -1,0 +1,182 @@
+"""What the HIL tests share: the HIL configuration, the processes, ground truth and replay.
+
+``rpic-can run`` (the real CLI, the real SocketCAN bus), ``python -m sim vehicle`` and
+``python -m sim attack`` run as subprocesses on vcan0; Debian's ``candump -L`` records the bus as
+an independent witness (conftest). Rates: in the emulated VM Python runs ~40x slower than on the
+host (docs/vcan-vm.md), so the service ticks at 20 Hz instead of 100 Hz; it designs every 0.1 s
+as in production; the vehicle steps its world every 20 ms.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+RPIC_CAN = Path(sys.executable).parent / "rpic-can"
+SIM = (sys.executable, "-m", "sim")
+TICK_S = 0.05
+CONTROL_S = 0.1  # the production control period
+START_TIMEOUT_S = 600.0  # Python start-up in the emulated VM takes tens of seconds
+
+# Tracking tolerance against the shaped reference, on engaged ticks at least SETTLE_S after an
+# engagement or a set-speed change. The paper's cruise run (Fig. 5-6: a 5 -> 15 step under
+# disturbances w in [-1, 0.01] per step) settles into a band of about +-1 of its set point, with
+# a lag; it gives no sharper figure. The simulator gives the distribution for this configuration
+# and the cruise drive: benchmarks/bench_tracking.py (the same CruiseControl in simulated time,
+# 30 seeds without and 30 with a biased wheel) measured the runs' largest |v - r| at median
+# 0.44 m/s and worst 1.47 m/s, and their rms at median 0.10 and worst 0.20 m/s. The worst runs
+# are the end of the engagement ramp (lag) and a rare surge when a window straddling the load
+# change and the step down fits a near-zero input gain (docs/controller.md). The bounds are
+# those worst cases with a margin for the VM's timing. They fail a controller that does not
+# track (the paper's inverse fit freezes the torque: rms 6 m/s); a fusion that follows a lying
+# sensor is caught on the status masks.
+TRACK_MAX_MPS = 2.0
+TRACK_RMS_MPS = 0.4
+SETTLE_S = 3.0
+
+# A driver who drives at 9 m/s by hand, then engages cruise at 14 m/s at 8 s.
+STEADY_SCRIPT = """
+initial_speed_mps = 5.0
+
+[[event]]
+time_s = 0.5
+driver_speed_mps = 9.0
+
+[[event]]
+time_s = 8.0
+engage = true
+set_speed_mps = 14.0
+"""
+
+
+def hil_config(channel: str, journal: Path | None = None) -> str:
+    section = f'\n[journal]\npath = "{journal}"\n' if journal is not None else ""
+    return f"""
+[bus]
+interface = "socketcan"
+channel = "{channel}"
+
+[loop]
+rate_hz = {1 / TICK_S:g}
+control_period_s = {CONTROL_S}
+status_rate_hz = 5.0
+overrun_fault_s = 0.5
+
+[validity]
+stale_periods = 30.0
+bus_silence_s = 0.5
+{section}"""
+
+
+class Process:
+    """A subprocess whose output lines are collected (and waited for) in the background."""
+
+    def __init__(self, args: list[str], log: Path) -> None:
+        self.log = log
+        self.lines: list[str] = []
+        self._seen = threading.Condition()
+        self.proc = subprocess.Popen(
+            args,
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        with self.log.open("w", encoding="utf-8") as out:
+            for line in self.proc.stdout:
+                out.write(line)
+                out.flush()
+                with self._seen:
+                    self.lines.append(line)
+                    self._seen.notify_all()
+
+    def wait_for(self, text: str, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        with self._seen:
+            while not any(text in line for line in self.lines):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or self.proc.poll() is not None:
+                    pytest.fail(f"{self.log.name}: never printed {text!r}:\n{''.join(self.lines)}")
+                self._seen.wait(min(remaining, 1.0))
+
+    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 120.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        return self.proc.wait(timeout_s)
+
+
+def start_vehicle(
+    tmp_path: Path, channel: str, script: str, duration_s: float, *extra: str
+) -> tuple[Process, Path]:
+    """``python -m sim vehicle`` on the bus with a driver script; returns it and its truth CSV."""
+    script_path = tmp_path / "drive.toml"
+    script_path.write_text(script)
+    truth_csv = tmp_path / "truth.csv"
+    args = (
+        f"--duration {duration_s} --tick 0.02 --request-timeout {5 * TICK_S} "
+        f"--script {script_path} --truth {truth_csv}"
+    )
+    vehicle = Process(
+        [*SIM, "vehicle", "--channel", channel, *args.split(), *extra], tmp_path / "vehicle.log"
+    )
+    vehicle.wait_for("vehicle: running", START_TIMEOUT_S)
+    return vehicle, truth_csv
+
+
+def replay_journal(tmp_path: Path, journal: Path) -> list[dict[str, str]]:
+    """``rpic-can replay JOURNAL --check``: exit 0 means every tick's request and status frame
+    came out byte for byte as the daemon sent them. Returns the replayed ticks."""
+    out = tmp_path / "replay.csv"
+    done = subprocess.run(
+        [str(RPIC_CAN), "replay", str(journal), "--out", str(out), "--check"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=START_TIMEOUT_S,
+    )
+    assert done.returncode == 0, f"replay --check: {done.returncode}\n{done.stdout}{done.stderr}"
+    with out.open(encoding="utf-8") as src:
+        return list(csv.DictReader(line for line in src if not line.startswith("#")))
+
+
+def timeline(
+    status: list[tuple[float, dict[str, float]]], truth: list[dict[str, float]], lines: list[str]
+) -> str:
+    """What a failing HIL assertion prints: the daemon's log, and per second of the drive the
+    status frames' states and masks beside the true speed (the VM keeps no other trace)."""
+    out = ["daemon log:", *(line.rstrip() for line in lines), "t[s] states masks speed[m/s]"]
+    for second in range(int(max((t for t, _ in status), default=0.0)) + 1):
+        now = [s for t, s in status if second <= t < second + 1]
+        speeds = [r["speed_mps"] for r in truth if second <= r["time_s"] < second + 1]
+        states = "".join(str(int(s["STATE"])) for s in now)
+        masks = " ".join(f"{int(s['TRUSTED_MASK']):05b}" for s in now)
+        speed = f"{min(speeds):.2f}..{max(speeds):.2f}" if speeds else "-"
+        out.append(f"{second:4d} {states:6s} {masks} {speed}")
+    return "\n".join(out)
+
+
+def assert_holds(speeds: list[float], set_speed: float, why: str) -> None:
+    """A settled hold of ``set_speed`` (m/s) within the tracking tolerance (TRACK_*)."""
+    assert speeds, why
+    e = [v - set_speed for v in speeds]
+    worst, rms = max(map(abs, e)), math.sqrt(sum(x * x for x in e) / len(e))
+    print(f"hold {set_speed} m/s: max {worst:.2f}, rms {rms:.3f} m/s")
+    assert worst < TRACK_MAX_MPS and rms < TRACK_RMS_MPS, f"max {worst}, rms {rms}\n{why}"
+
+
+def read_truth(path: Path) -> list[dict[str, float]]:
+    with path.open(encoding="utf-8") as src:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(src)]

@@ -1,0 +1,359 @@
+"""HIL faults: lying sensors, transport faults, a dead vehicle ECU and a bus flood, each with
+the daemon, the vehicle ECU and the attacker as separate processes on a real vcan bus."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import re
+import signal
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from hil.harness import (
+    RPIC_CAN,
+    SIM,
+    START_TIMEOUT_S,
+    STEADY_SCRIPT,
+    TICK_S,
+    Process,
+    assert_holds,
+    hil_config,
+    read_truth,
+    replay_journal,
+    start_vehicle,
+    timeline,
+)
+from rpic_can.codec import Codec
+
+DRIVER_SCRIPT = """
+initial_speed_mps = 5.0
+
+[[event]]
+time_s = 0.5
+driver_speed_mps = 9.0
+
+[[event]]
+time_s = 8.0
+engage = true
+set_speed_mps = 14.0
+
+[[event]]
+time_s = 22.0
+grade_percent = 3.0
+
+[[event]]
+time_s = 30.0
+set_speed_mps = 11.0
+"""
+
+ATTACK_DRIVE_S = 32.0
+KILL_VEHICLE_AT_S = 28.0
+CRC_FROM_S, CRC_FOR_S, CRC_RATE_HZ = 12.0, 10.0, 20.0
+
+
+@pytest.mark.vcan
+def test_compromised_wheel_bad_crc_frames_and_a_killed_vehicle_ecu(
+    tmp_path: Path, channel: str, candump_recorder: Callable[[], object]
+) -> None:
+    """A biased FL wheel is excluded and tracking holds; bad-CRC frames are dropped and counted;
+    when the vehicle ECU dies the service disengages and keeps sending the inactive request."""
+    config = tmp_path / "hil.toml"
+    config.write_text(hil_config(channel))
+    script = tmp_path / "drive.toml"
+    script.write_text(DRIVER_SCRIPT)
+    truth_csv = tmp_path / "truth.csv"
+    recorder = candump_recorder()
+
+    daemon = Process([str(RPIC_CAN), "run", "--config", str(config)], tmp_path / "daemon.log")
+    attacker: Process | None = None
+    vehicle: Process | None = None
+    try:
+        daemon.wait_for("running on socketcan", START_TIMEOUT_S)
+        # Started first so that its start-up is over when it is needed; SIGUSR1 starts it.
+        attack_args = (
+            f"--kind bad-crc --message WHEEL_SPEEDS_REAR --rate-hz {CRC_RATE_HZ} "
+            f"--start 3600 --duration {CRC_FOR_S}"
+        )
+        attacker = Process(
+            [*SIM, "attack", "--channel", channel, *attack_args.split()],
+            tmp_path / "attacker.log",
+        )
+        attacker.wait_for("attack: bad-crc", START_TIMEOUT_S)
+        vehicle_args = (
+            f"--duration {ATTACK_DRIVE_S} --tick 0.02 --request-timeout {5 * TICK_S} "
+            f"--script {script} --truth {truth_csv} --attack FL:bias:2"
+        )
+        vehicle = Process(
+            [*SIM, "vehicle", "--channel", channel, *vehicle_args.split()],
+            tmp_path / "vehicle.log",
+        )
+        vehicle.wait_for("vehicle: running", START_TIMEOUT_S)
+        t0 = time.time()
+        time.sleep(CRC_FROM_S)
+        attacker.proc.send_signal(signal.SIGUSR1)
+        attacker.wait_for("attack: injecting", 60.0)
+        attack_start = time.time() - t0
+        time.sleep(max(0.0, KILL_VEHICLE_AT_S - (time.time() - t0)))
+        vehicle.proc.kill()  # the vehicle ECU dies mid-drive
+        killed_at = time.time() - t0
+        time.sleep(4.0)
+        assert daemon.proc.poll() is None, "the service must keep running without the vehicle"
+        assert attacker.proc.wait(120) == 0
+        daemon_rc = daemon.stop(signal.SIGTERM)
+    finally:
+        for p in (daemon, attacker, vehicle):
+            if p is not None and p.proc.poll() is None:
+                p.proc.kill()
+    frames = recorder.stop()  # type: ignore[attr-defined]
+    log = "".join(daemon.lines)
+    assert daemon_rc == 0, log
+
+    codec = Codec()
+    torque_id = codec.spec("TORQUE_REQUEST").frame_id
+    status_id = codec.spec("RPIC_STATUS").frame_id
+    status = [
+        (f.timestamp_s - t0, codec.decode(status_id, f.data).signals)
+        for f in frames
+        if f.arbitration_id == status_id
+    ]
+    torque = [
+        (f.timestamp_s - t0, codec.decode(torque_id, f.data).signals)
+        for f in frames
+        if f.arbitration_id == torque_id
+    ]
+    truth = read_truth(truth_csv)
+    why = timeline(status, truth, daemon.lines)
+    assert "STANDBY -> ENGAGED (engage)" in log, why
+
+    # Engaged without a break from settling to the kill: neither the bias nor the bad frames
+    # may disengage it.
+    window = [s for t, s in status if 13.0 <= t <= KILL_VEHICLE_AT_S - 1]
+    assert len(window) > 20 and all(s["STATE"] == 2 for s in window), why
+    # The biased wheel: out of the fusion in nearly every engaged status frame.
+    fl_trusted = sum(int(s["TRUSTED_MASK"]) & 1 for s in window) / len(window)
+    assert fl_trusted < 0.05, f"FL trusted in {fl_trusted:.0%} of ticks\n{why}"
+    hold = [r["speed_mps"] for r in truth if 18.0 <= r["time_s"] <= KILL_VEHICLE_AT_S - 1]
+    assert_holds(hold, 14.0, why)  # through the hill at 22 s
+
+    # Bad-CRC frames: dropped (the service stayed engaged through them, above) and counted.
+    injected = CRC_RATE_HZ * CRC_FOR_S
+    counted = [line for line in daemon.lines if "received frames by verdict" in line]
+    assert counted, why
+    crc = int(counted[-1].split("crc=")[1].split(",")[0])
+    assert 0.8 * injected <= crc <= injected + 2, counted[-1]
+    assert attack_start + CRC_FOR_S < KILL_VEHICLE_AT_S - 1
+
+    # The dead vehicle ECU: the service disengages and keeps sending the inactive request.
+    assert "ENGAGED -> FAULT" in log, why
+    after = [s for t, s in torque if t >= killed_at + 1.0]
+    assert len(after) >= 0.8 * 2.5 / TICK_S, why
+    assert all(s == {"TORQUE_REQUEST": 0.0, "REQUEST_ACTIVE": 0} for s in after), why
+
+
+SENSOR_FAULT_SCRIPT = """
+initial_speed_mps = 5.0
+
+[[event]]
+time_s = 0.5
+driver_speed_mps = 9.0
+
+[[event]]
+time_s = 8.0
+engage = true
+set_speed_mps = 14.0
+
+[[event]]
+time_s = 22.0
+brake_s = 1.0
+
+[[event]]
+time_s = 26.0
+resume = true
+"""
+FRONT_SILENT_AT_S, ALL_SILENT_AT_S, FAULTS_DRIVE_S = 16.0, 32.0, 36.0
+BRAKE_AT_S = 22.0
+WHEEL_STALE_S = 30 * 0.01  # hil_config: stale_periods 30 × the wheel frames' 10 ms
+
+
+@pytest.mark.vcan
+def test_gnss_ramp_stopped_sensors_and_brake_on_a_real_bus(
+    tmp_path: Path, channel: str, candump_recorder: Callable[[], object]
+) -> None:
+    """A ramping GNSS is excluded; a stopped wheel message leaves the fusion and control goes on;
+    the brake gives the inactive request on the next tick; all speed frames stopped give it
+    within the staleness threshold plus one tick."""
+    config = tmp_path / "hil.toml"
+    config.write_text(hil_config(channel))
+    script = tmp_path / "drive.toml"
+    script.write_text(SENSOR_FAULT_SCRIPT)
+    truth_csv = tmp_path / "truth.csv"
+    recorder = candump_recorder()
+    daemon = Process([str(RPIC_CAN), "run", "--config", str(config)], tmp_path / "daemon.log")
+    vehicle: Process | None = None
+    try:
+        daemon.wait_for("running on socketcan", START_TIMEOUT_S)
+        vehicle_args = (
+            f"--duration {FAULTS_DRIVE_S} --tick 0.02 --request-timeout {5 * TICK_S} "
+            f"--script {script} --truth {truth_csv} --attack GNSS:ramp:0.5 "
+            f"--silence WHEEL_SPEEDS_FRONT@{FRONT_SILENT_AT_S} "
+            f"--silence WHEEL_SPEEDS_REAR@{ALL_SILENT_AT_S} --silence GNSS_SPEED@{ALL_SILENT_AT_S}"
+        )
+        vehicle = Process(
+            [*SIM, "vehicle", "--channel", channel, *vehicle_args.split()],
+            tmp_path / "vehicle.log",
+        )
+        vehicle.wait_for("vehicle: running", START_TIMEOUT_S)
+        t0 = time.time()
+        assert vehicle.proc.wait(FAULTS_DRIVE_S + START_TIMEOUT_S) == 0
+        daemon_rc = daemon.stop(signal.SIGTERM)
+    finally:
+        for p in (daemon, vehicle):
+            if p is not None and p.proc.poll() is None:
+                p.proc.kill()
+    frames = recorder.stop()  # type: ignore[attr-defined]
+    log = "".join(daemon.lines)
+    assert daemon_rc == 0, log
+
+    codec = Codec()
+    ids = {name: codec.spec(name).frame_id for name in codec_names()}
+
+    def decoded(name: str) -> list[tuple[float, dict[str, float]]]:
+        return [
+            (f.timestamp_s - t0, codec.decode(ids[name], f.data).signals)
+            for f in frames
+            if f.arbitration_id == ids[name]
+        ]
+
+    status, torque = decoded("RPIC_STATUS"), decoded("TORQUE_REQUEST")
+    cruise, rear = decoded("CRUISE_COMMAND"), decoded("WHEEL_SPEEDS_REAR")
+
+    # GNSS ramping away at 0.5 m/s per s: out of the fusion in nearly every engaged tick.
+    engaged = [s for t, s in status if 12.0 <= t <= BRAKE_AT_S - 0.5 and s["STATE"] == 2]
+    assert len(engaged) > 20
+    assert sum(int(s["TRUSTED_MASK"]) >> 4 & 1 for s in engaged) / len(engaged) < 0.05
+    truth = read_truth(truth_csv)
+    hold = [r["speed_mps"] for r in truth if 13.0 <= r["time_s"] <= BRAKE_AT_S - 0.5]
+    assert_holds(hold, 14.0, "")
+
+    # Front wheel frames stopped: FL and FR leave the fusion; RL, RR (and GNSS) keep it engaged.
+    front_gone = [s for t, s in status if FRONT_SILENT_AT_S + 1 <= t <= BRAKE_AT_S - 0.5]
+    assert front_gone and all(
+        s["STATE"] == 2 and int(s["TRUSTED_MASK"]) & 0b11 == 0 for s in front_gone
+    )
+
+    # Brake: the inactive request on the next tick after the first frame that carries it.
+    brake_t = next(t for t, s in cruise if s["BRAKE_PRESSED"])
+    after_brake = [s for t, s in torque if t > brake_t]
+    first_inactive = next(i for i, s in enumerate(after_brake) if not s["REQUEST_ACTIVE"])
+    assert first_inactive <= 1, f"{first_inactive} active requests after the brake frame"
+    assert "ENGAGED -> STANDBY (brake)" in log and "STANDBY -> ENGAGED (resume)" in log, log
+
+    # All speed frames stopped: inactive within the staleness threshold plus one tick (plus one
+    # tick of scheduling slack in the emulated VM).
+    last_rear = max(t for t, _ in rear)
+    later = [(t, s) for t, s in torque if t > last_rear]
+    t_inactive = next(t for t, s in later if not s["REQUEST_ACTIVE"])
+    assert any(s["REQUEST_ACTIVE"] for t, s in torque if BRAKE_AT_S + 5 < t < last_rear)
+    assert t_inactive - last_rear <= WHEEL_STALE_S + 2 * TICK_S, t_inactive - last_rear
+    assert "ENGAGED -> FAULT (too_few_speed_sensors)" in log, log
+
+
+def codec_names() -> tuple[str, ...]:
+    return ("RPIC_STATUS", "TORQUE_REQUEST", "CRUISE_COMMAND", "WHEEL_SPEEDS_REAR")
+
+
+FLOOD_FROM_S, FLOOD_FOR_S, FLOOD_RATE_HZ, FLOOD_DRIVE_S = 14.0, 10.0, 4000.0, 30.0
+
+
+@pytest.mark.vcan
+def test_a_bus_flood_leaves_the_service_on_its_deadlines(
+    tmp_path: Path, channel: str, candump_recorder: Callable[[], object]
+) -> None:
+    """10 s of id 0x000 asked at 4000 frames/s (what a 500 kbit/s bus carries) while engaged:
+    the service keeps its deadlines — it reports its overruns in the status frame, the journal
+    and the log — stays engaged, and the car holds its speed. (On a real bus the flood would
+    win arbitration and starve the sensors instead; vcan has no arbitration.)"""
+    journal = tmp_path / "journal.jsonl"
+    config = tmp_path / "hil.toml"
+    config.write_text(hil_config(channel, journal))
+    recorder = candump_recorder()
+    daemon = Process([str(RPIC_CAN), "run", "--config", str(config)], tmp_path / "daemon.log")
+    attacker: Process | None = None
+    vehicle: Process | None = None
+    try:
+        daemon.wait_for("running on socketcan", START_TIMEOUT_S)
+        attack_args = (
+            f"--kind flood --rate-hz {FLOOD_RATE_HZ:g} --start 3600 --duration {FLOOD_FOR_S}"
+        )
+        attacker = Process(
+            [*SIM, "attack", "--channel", channel, *attack_args.split()], tmp_path / "attacker.log"
+        )
+        attacker.wait_for("attack: flood", START_TIMEOUT_S)
+        vehicle, truth_csv = start_vehicle(tmp_path, channel, STEADY_SCRIPT, FLOOD_DRIVE_S)
+        t0 = time.monotonic()
+        time.sleep(FLOOD_FROM_S)
+        attacker.proc.send_signal(signal.SIGUSR1)
+        attacker.wait_for("attack: injecting", 60.0)
+        flood_start = time.monotonic()
+        assert attacker.proc.wait(FLOOD_FOR_S + 120) == 0
+        flood_end = time.monotonic()
+        assert vehicle.proc.wait(FLOOD_DRIVE_S + START_TIMEOUT_S) == 0
+        daemon_rc = daemon.stop(signal.SIGTERM)
+    finally:
+        for p in (daemon, attacker, vehicle):
+            if p is not None and p.proc.poll() is None:
+                p.proc.kill()
+    frames = recorder.stop()  # type: ignore[attr-defined]
+    log = "".join(daemon.lines)
+    assert daemon_rc == 0, log
+    assert flood_end - t0 < FLOOD_DRIVE_S - 2, "the flood must end before the drive does"
+
+    # The flood happened: the attacker's count, and candump saw them on the bus.
+    sent_line = next(line for line in attacker.lines if "attack: sent" in line)
+    sent = int(sent_line.split("sent ")[1].split()[0])
+    flooded = sum(1 for f in frames if f.arbitration_id == 0)
+    print(f"flood: {sent} frames sent in {flood_end - flood_start:.1f} s, candump saw {flooded}")
+    assert sent >= 0.95 * FLOOD_RATE_HZ * FLOOD_FOR_S, sent_line
+    # The emulated VM's kernel sends (or candump keeps) about 1650 of the 4000 frames/s asked
+    # for; that is still six times the bus's normal traffic. Ask for a quarter of the rate.
+    assert flooded >= 0.25 * FLOOD_RATE_HZ * FLOOD_FOR_S, f"candump saw {flooded} of {sent}"
+
+    # Deadlines through the flood, from the daemon's own journal: ticks skipped and lateness.
+    ticks = replay_journal(tmp_path, journal)
+    during = [t for t in ticks if flood_start <= float(t["time_s"]) <= flood_end]
+    ks = [int(t["k"]) for t in during]
+    skipped = sum(b - a - 1 for a, b in itertools.pairwise(ks))
+    records = [json.loads(line) for line in journal.read_text().splitlines() if line.strip()]
+    lateness = sorted(
+        r["lateness_s"]
+        for r in records
+        if r["type"] == "tick" and flood_start <= r["now_s"] <= flood_end
+    )
+    late_max, late_p99 = lateness[-1] * 1e3, lateness[int(0.99 * len(lateness))] * 1e3
+    print(
+        f"flood: {len(during)} ticks, {skipped} deadlines skipped, "
+        f"lateness max {late_max:.1f} ms, p99 {late_p99:.1f} ms"
+    )
+    assert len(during) + skipped >= 0.95 * (flood_end - flood_start) / TICK_S
+    assert skipped <= 0.01 * len(during), f"{skipped} deadlines skipped during the flood"
+    assert all(t["state"] == "engaged" for t in during), log
+    assert "LOOP_OVERRUN" not in log.upper(), log
+
+    # Overruns are reported: the last status frame's count is the one the log gives at shutdown.
+    codec = Codec()
+    status_id = codec.spec("RPIC_STATUS").frame_id
+    status = [
+        codec.decode(status_id, f.data).signals for f in frames if f.arbitration_id == status_id
+    ]
+    counted = re.search(r"after \d+ ticks, (\d+) overruns", log)
+    assert counted, log
+    total = int(counted.group(1))
+    assert int(status[-1]["OVERRUNS"]) == total, (status[-1], log)
+
+    truth = read_truth(truth_csv)
+    hold = [r["speed_mps"] for r in truth if flood_start <= r["monotonic_s"] <= flood_end + 1.0]
+    assert_holds(hold, 14.0, log)
