@@ -157,7 +157,11 @@ def timeline(
 ) -> str:
     """What a failing HIL assertion prints: the daemon's log, and per second of the drive the
     status frames' states and masks beside the true speed (the VM keeps no other trace)."""
-    out = ["daemon log:", *(line.rstrip() for line in lines), "t[s] states masks speed[m/s]"]
+    out = [
+        "daemon log:",
+        *(line.rstrip() for line in lines),
+        "t[s] states masks(GNSS RR RL FR FL) speed[m/s]",
+    ]
     for second in range(int(max((t for t, _ in status), default=0.0)) + 1):
         now = [s for t, s in status if second <= t < second + 1]
         speeds = [r["speed_mps"] for r in truth if second <= r["time_s"] < second + 1]

@@ -31,9 +31,11 @@ UNIT = ROOT / "service" / "rpic-can.service"
 
 
 def read_events(path: Path) -> list[dict[str, object]]:
+    """The supervisor's events so far (a last line still being written is left for later)."""
     if not path.exists():
         return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    complete = path.read_text().rpartition("\n")[0]
+    return [json.loads(line) for line in complete.splitlines() if line.strip()]
 
 
 def wait_for_event(path: Path, name: str, count: int, timeout_s: float) -> list[dict[str, object]]:
