@@ -395,7 +395,7 @@ class ParameterInvariantController:
         if self._usable(fit):
             theta, status = fit.theta, ControlStatus.DESIGNED
         elif self._theta is not None:
-            theta, status = self._theta, ControlStatus.PRIOR
+            theta, status = self._prior_with_current_offset(), ControlStatus.PRIOR
         else:
             return self._excite(last_applied)
         plan = plan_inputs(theta, desired_trajectory(estimate, alpha, reference))
@@ -408,6 +408,24 @@ class ParameterInvariantController:
         self.last_plan = plan
         self.status = status
         return float(plan[0])
+
+    def _prior_with_current_offset(self) -> FloatArray:
+        """The last good fit, its offset μ re-estimated on this window (forward fit only).
+
+        When the window's own fit is unusable — typically a wrong-sign gain while the road load
+        changes and the input barely moves — the last good ``a`` and ``b`` are kept, but ``μ``
+        (the road load) is what changed. Keeping the old μ too locks the loop: the stale model
+        plans almost no correction, the speed keeps falling while the input creeps up, and that
+        teaches every later window the wrong sign again (seen in a HIL run: 3 m/s lost on a
+        hill for 12 s). ``μ = mean(x(n+1) − a x(n) − b u(n))`` needs no gain from the window.
+        """
+        assert self._theta is not None
+        if self.identification != "forward" or self._theta[0] == 0.0:
+            return self._theta
+        a, b, _ = _model_from_theta(self._theta)
+        x, u = np.fromiter(self._x, float), np.fromiter(self._u, float)
+        mu = float(np.mean(x[1:] - a * x[:-1] - b * u))
+        return np.array([self._theta[0], self._theta[1], -mu / b])
 
     def _excite(self, last_applied: float) -> float:
         if self._excite_center is None:

@@ -285,3 +285,21 @@ def test_reset_forgets_everything() -> None:
     controller.reset()
     assert controller.rows == 0 and controller.theta is None
     assert controller.status is ControlStatus.IDLE
+
+
+def test_an_unusable_window_keeps_the_gain_but_learns_the_new_road_load() -> None:
+    """PRIOR designs with the last good a and b, but μ re-estimated on the window: a hill
+    changes μ, and a stale μ locked a HIL run 3 m/s below its reference (docs/controller.md)."""
+    from rpic_can.control import ParameterInvariantController
+
+    a, b, mu_old, mu_new = 0.95, 2e-3, 0.4, -0.3
+    c = ParameterInvariantController(identification="forward", input_gain_sign=1)
+    c._theta = np.array([1 / b, -a / b, -mu_old / b])
+    x, previous_u = 10.0, None
+    for k in range(20):  # the road load changed: the window follows mu_new
+        c.observe(x, previous_u)  # x(k) and the input applied over the step before it
+        previous_u = 100.0 + 5.0 * (k % 3)
+        x = a * x + b * previous_u + mu_new
+    theta = c._prior_with_current_offset()
+    assert theta[0] == pytest.approx(1 / b) and theta[1] == pytest.approx(-a / b)
+    assert -theta[2] * b == pytest.approx(mu_new, abs=1e-9)

@@ -33,12 +33,13 @@ START_TIMEOUT_S = 600.0  # Python start-up in the emulated VM takes tens of seco
 # a lag; it gives no sharper figure. The simulator gives the distribution for this configuration
 # and the cruise drive: benchmarks/bench_tracking.py (the same CruiseControl in simulated time,
 # 30 seeds without and 30 with a biased wheel) measured the runs' largest |v - r| at median
-# 0.44 m/s and worst 1.47 m/s, and their rms at median 0.10 and worst 0.20 m/s. The worst runs
+# 0.44 m/s and worst 0.96 m/s, and their rms at median 0.10 and worst 0.15 m/s. The worst runs
 # are the end of the engagement ramp (lag) and a rare surge when a window straddling the load
 # change and the step down fits a near-zero input gain (docs/controller.md). The bounds are
-# those worst cases with a margin for the VM's timing. They fail a controller that does not
-# track (the paper's inverse fit freezes the torque: rms 6 m/s); a fusion that follows a lying
-# sensor is caught on the status masks.
+# about twice those worst cases, a margin for the VM's timing. They fail a controller that does
+# not track: the paper's inverse fit freezes the torque (rms 6 m/s), and the lock-in
+# docs/controller.md describes lost 3.2 m/s on the hill (rms 1.2 m/s). A fusion that follows a
+# lying sensor is caught on the status masks.
 TRACK_MAX_MPS = 2.0
 TRACK_RMS_MPS = 0.4
 SETTLE_S = 3.0
