@@ -119,6 +119,37 @@ class Process:
         return self.proc.wait(timeout_s)
 
 
+def start_daemon(tmp_path: Path, channel: str, journal: Path | None = None) -> Process:
+    """``rpic-can run`` with the HIL configuration; returns once its loop runs."""
+    config = tmp_path / "hil.toml"
+    config.write_text(hil_config(channel, journal))
+    daemon = Process([str(RPIC_CAN), "run", "--config", str(config)], tmp_path / "daemon.log")
+    try:
+        daemon.wait_for("running on socketcan", START_TIMEOUT_S)
+    except BaseException:
+        kill_leftovers(daemon)
+        raise
+    return daemon
+
+
+def start_attacker(tmp_path: Path, channel: str, kind: str, args: str) -> Process:
+    """``python -m sim attack --kind KIND ARGS``; returns once it is on the bus. Pass
+    ``--start 3600`` and send SIGUSR1 to start it exactly when needed."""
+    attacker = Process(
+        [*SIM, "attack", "--channel", channel, "--kind", kind, *args.split()],
+        tmp_path / "attacker.log",
+    )
+    attacker.wait_for(f"attack: {kind}", START_TIMEOUT_S)
+    return attacker
+
+
+def kill_leftovers(*processes: Process | None) -> None:
+    """SIGKILL whatever of ``processes`` still runs (a failed test's teardown)."""
+    for p in processes:
+        if p is not None and p.proc.poll() is None:
+            p.proc.kill()
+
+
 def start_vehicle(
     tmp_path: Path, channel: str, script: str, duration_s: float, *extra: str
 ) -> tuple[Process, Path]:

@@ -15,16 +15,16 @@ from pathlib import Path
 import pytest
 
 from hil.harness import (
-    RPIC_CAN,
     SETTLE_S,
     START_TIMEOUT_S,
     TICK_S,
     TRACK_MAX_MPS,
     TRACK_RMS_MPS,
     Process,
-    hil_config,
+    kill_leftovers,
     read_truth,
     replay_journal,
+    start_daemon,
     start_vehicle,
 )
 from rpic_can.codec import Codec
@@ -89,21 +89,15 @@ def test_cruise_on_a_real_bus_with_separate_processes(
     configured rate, SIGTERM ends with the inactive request, and replaying the daemon's journal
     reproduces every request it put on the bus."""
     journal = tmp_path / "journal.jsonl"
-    config = tmp_path / "hil.toml"
-    config.write_text(hil_config(channel, journal))
     recorder = candump_recorder()
-
-    daemon = Process([str(RPIC_CAN), "run", "--config", str(config)], tmp_path / "daemon.log")
+    daemon = start_daemon(tmp_path, channel, journal)
     vehicle: Process | None = None
     try:
-        daemon.wait_for("running on socketcan", START_TIMEOUT_S)
         vehicle, truth_csv = start_vehicle(tmp_path, channel, CRUISE_SCRIPT, CRUISE_S)
         assert vehicle.proc.wait(CRUISE_S + START_TIMEOUT_S) == 0
         daemon_rc = daemon.stop(signal.SIGTERM)
     finally:
-        for p in (daemon, vehicle):
-            if p is not None and p.proc.poll() is None:
-                p.proc.kill()
+        kill_leftovers(daemon, vehicle)
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(daemon.lines)
     assert daemon_rc == 0, log

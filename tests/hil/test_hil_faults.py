@@ -14,33 +14,25 @@ from pathlib import Path
 import pytest
 
 from hil.harness import (
-    RPIC_CAN,
-    SIM,
     START_TIMEOUT_S,
     STEADY_SCRIPT,
     TICK_S,
     Process,
     assert_holds,
-    hil_config,
+    kill_leftovers,
     read_truth,
     replay_journal,
+    start_attacker,
+    start_daemon,
     start_vehicle,
     timeline,
 )
 from rpic_can.codec import Codec
 
-DRIVER_SCRIPT = """
-initial_speed_mps = 5.0
-
-[[event]]
-time_s = 0.5
-driver_speed_mps = 9.0
-
-[[event]]
-time_s = 8.0
-engage = true
-set_speed_mps = 14.0
-
+# The steady drive with a 3 % hill at 22 s and a set-speed step down at 30 s.
+DRIVER_SCRIPT = (
+    STEADY_SCRIPT
+    + """
 [[event]]
 time_s = 22.0
 grade_percent = 3.0
@@ -49,6 +41,7 @@ grade_percent = 3.0
 time_s = 30.0
 set_speed_mps = 11.0
 """
+)
 
 ATTACK_DRIVE_S = 32.0
 KILL_VEHICLE_AT_S = 28.0
@@ -61,37 +54,19 @@ def test_compromised_wheel_bad_crc_frames_and_a_killed_vehicle_ecu(
 ) -> None:
     """A biased FL wheel is excluded and tracking holds; bad-CRC frames are dropped and counted;
     when the vehicle ECU dies the service disengages and keeps sending the inactive request."""
-    config = tmp_path / "hil.toml"
-    config.write_text(hil_config(channel))
-    script = tmp_path / "drive.toml"
-    script.write_text(DRIVER_SCRIPT)
-    truth_csv = tmp_path / "truth.csv"
     recorder = candump_recorder()
-
-    daemon = Process([str(RPIC_CAN), "run", "--config", str(config)], tmp_path / "daemon.log")
+    daemon = start_daemon(tmp_path, channel)
     attacker: Process | None = None
     vehicle: Process | None = None
     try:
-        daemon.wait_for("running on socketcan", START_TIMEOUT_S)
         # Started first so that its start-up is over when it is needed; SIGUSR1 starts it.
-        attack_args = (
-            f"--kind bad-crc --message WHEEL_SPEEDS_REAR --rate-hz {CRC_RATE_HZ} "
-            f"--start 3600 --duration {CRC_FOR_S}"
+        attack_args = f"--message WHEEL_SPEEDS_REAR --rate-hz {CRC_RATE_HZ} --start 3600"
+        attacker = start_attacker(
+            tmp_path, channel, "bad-crc", f"{attack_args} --duration {CRC_FOR_S}"
         )
-        attacker = Process(
-            [*SIM, "attack", "--channel", channel, *attack_args.split()],
-            tmp_path / "attacker.log",
+        vehicle, truth_csv = start_vehicle(
+            tmp_path, channel, DRIVER_SCRIPT, ATTACK_DRIVE_S, "--attack", "FL:bias:2"
         )
-        attacker.wait_for("attack: bad-crc", START_TIMEOUT_S)
-        vehicle_args = (
-            f"--duration {ATTACK_DRIVE_S} --tick 0.02 --request-timeout {5 * TICK_S} "
-            f"--script {script} --truth {truth_csv} --attack FL:bias:2"
-        )
-        vehicle = Process(
-            [*SIM, "vehicle", "--channel", channel, *vehicle_args.split()],
-            tmp_path / "vehicle.log",
-        )
-        vehicle.wait_for("vehicle: running", START_TIMEOUT_S)
         t0 = time.time()
         time.sleep(CRC_FROM_S)
         attacker.proc.send_signal(signal.SIGUSR1)
@@ -105,9 +80,7 @@ def test_compromised_wheel_bad_crc_frames_and_a_killed_vehicle_ecu(
         assert attacker.proc.wait(120) == 0
         daemon_rc = daemon.stop(signal.SIGTERM)
     finally:
-        for p in (daemon, attacker, vehicle):
-            if p is not None and p.proc.poll() is None:
-                p.proc.kill()
+        kill_leftovers(daemon, attacker, vehicle)
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(daemon.lines)
     assert daemon_rc == 0, log
@@ -186,34 +159,22 @@ def test_gnss_ramp_stopped_sensors_and_brake_on_a_real_bus(
     """A ramping GNSS is excluded; a stopped wheel message leaves the fusion and control goes on;
     the brake gives the inactive request on the next tick; all speed frames stopped give it
     within the staleness threshold plus one tick."""
-    config = tmp_path / "hil.toml"
-    config.write_text(hil_config(channel))
-    script = tmp_path / "drive.toml"
-    script.write_text(SENSOR_FAULT_SCRIPT)
-    truth_csv = tmp_path / "truth.csv"
     recorder = candump_recorder()
-    daemon = Process([str(RPIC_CAN), "run", "--config", str(config)], tmp_path / "daemon.log")
+    daemon = start_daemon(tmp_path, channel)
     vehicle: Process | None = None
     try:
-        daemon.wait_for("running on socketcan", START_TIMEOUT_S)
-        vehicle_args = (
-            f"--duration {FAULTS_DRIVE_S} --tick 0.02 --request-timeout {5 * TICK_S} "
-            f"--script {script} --truth {truth_csv} --attack GNSS:ramp:0.5 "
-            f"--silence WHEEL_SPEEDS_FRONT@{FRONT_SILENT_AT_S} "
+        faults = (
+            f"--attack GNSS:ramp:0.5 --silence WHEEL_SPEEDS_FRONT@{FRONT_SILENT_AT_S} "
             f"--silence WHEEL_SPEEDS_REAR@{ALL_SILENT_AT_S} --silence GNSS_SPEED@{ALL_SILENT_AT_S}"
         )
-        vehicle = Process(
-            [*SIM, "vehicle", "--channel", channel, *vehicle_args.split()],
-            tmp_path / "vehicle.log",
+        vehicle, truth_csv = start_vehicle(
+            tmp_path, channel, SENSOR_FAULT_SCRIPT, FAULTS_DRIVE_S, *faults.split()
         )
-        vehicle.wait_for("vehicle: running", START_TIMEOUT_S)
         t0 = time.time()
         assert vehicle.proc.wait(FAULTS_DRIVE_S + START_TIMEOUT_S) == 0
         daemon_rc = daemon.stop(signal.SIGTERM)
     finally:
-        for p in (daemon, vehicle):
-            if p is not None and p.proc.poll() is None:
-                p.proc.kill()
+        kill_leftovers(daemon, vehicle)
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(daemon.lines)
     assert daemon_rc == 0, log
@@ -278,21 +239,13 @@ def test_a_bus_flood_leaves_the_service_on_its_deadlines(
     and the log — stays engaged, and the car holds its speed. (On a real bus the flood would
     win arbitration and starve the sensors instead; vcan has no arbitration.)"""
     journal = tmp_path / "journal.jsonl"
-    config = tmp_path / "hil.toml"
-    config.write_text(hil_config(channel, journal))
     recorder = candump_recorder()
-    daemon = Process([str(RPIC_CAN), "run", "--config", str(config)], tmp_path / "daemon.log")
+    daemon = start_daemon(tmp_path, channel, journal)
     attacker: Process | None = None
     vehicle: Process | None = None
     try:
-        daemon.wait_for("running on socketcan", START_TIMEOUT_S)
-        attack_args = (
-            f"--kind flood --rate-hz {FLOOD_RATE_HZ:g} --start 3600 --duration {FLOOD_FOR_S}"
-        )
-        attacker = Process(
-            [*SIM, "attack", "--channel", channel, *attack_args.split()], tmp_path / "attacker.log"
-        )
-        attacker.wait_for("attack: flood", START_TIMEOUT_S)
+        attack_args = f"--rate-hz {FLOOD_RATE_HZ:g} --start 3600 --duration {FLOOD_FOR_S}"
+        attacker = start_attacker(tmp_path, channel, "flood", attack_args)
         vehicle, truth_csv = start_vehicle(tmp_path, channel, STEADY_SCRIPT, FLOOD_DRIVE_S)
         t0 = time.monotonic()
         time.sleep(FLOOD_FROM_S)
@@ -304,9 +257,7 @@ def test_a_bus_flood_leaves_the_service_on_its_deadlines(
         assert vehicle.proc.wait(FLOOD_DRIVE_S + START_TIMEOUT_S) == 0
         daemon_rc = daemon.stop(signal.SIGTERM)
     finally:
-        for p in (daemon, attacker, vehicle):
-            if p is not None and p.proc.poll() is None:
-                p.proc.kill()
+        kill_leftovers(daemon, attacker, vehicle)
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(daemon.lines)
     assert daemon_rc == 0, log

@@ -16,13 +16,14 @@ import pytest
 from hil.harness import (
     ROOT,
     RPIC_CAN,
-    SIM,
     START_TIMEOUT_S,
     STEADY_SCRIPT,
     TICK_S,
     Process,
     hil_config,
+    kill_leftovers,
     read_truth,
+    start_vehicle,
 )
 from rpic_can.codec import Codec
 
@@ -57,9 +58,6 @@ def test_sigkilled_daemon_is_restarted_by_a_model_of_systemd_restart(
     (Restart=on-failure), and the new process is back on the bus at its rate, disengaged."""
     config = tmp_path / "hil.toml"
     config.write_text(hil_config(channel))
-    script = tmp_path / "drive.toml"
-    script.write_text(STEADY_SCRIPT)
-    truth_csv = tmp_path / "truth.csv"
     events = tmp_path / "supervisor.jsonl"
     recorder = candump_recorder()
     # The unit as installed, with two settings scaled for the emulated VM (Python starts ~40x
@@ -87,15 +85,8 @@ def test_sigkilled_daemon_is_restarted_by_a_model_of_systemd_restart(
     vehicle: Process | None = None
     try:
         wait_for_event(events, "ready", 1, START_TIMEOUT_S)
-        vehicle_args = (
-            f"--duration {START_TIMEOUT_S} --tick 0.02 --request-timeout {5 * TICK_S} "
-            f"--script {script} --truth {truth_csv}"
-        )
-        vehicle = Process(
-            [*SIM, "vehicle", "--channel", channel, *vehicle_args.split()],
-            tmp_path / "vehicle.log",
-        )
-        vehicle.wait_for("vehicle: running", START_TIMEOUT_S)
+        # Driven for as long as the test needs it: stopped with SIGTERM below.
+        vehicle, truth_csv = start_vehicle(tmp_path, channel, STEADY_SCRIPT, START_TIMEOUT_S)
         t0 = time.monotonic()
         time.sleep(KILL_DAEMON_AT_S)
         first = wait_for_event(events, "started", 1, 1.0)[0]
@@ -107,9 +98,7 @@ def test_sigkilled_daemon_is_restarted_by_a_model_of_systemd_restart(
         assert supervisor.stop(signal.SIGTERM) == 0, "".join(supervisor.lines)
         vehicle.stop(signal.SIGTERM)
     finally:
-        for p in (supervisor, vehicle):
-            if p is not None and p.proc.poll() is None:
-                p.proc.kill()
+        kill_leftovers(supervisor, vehicle)
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(supervisor.lines)
     all_events = read_events(events)
