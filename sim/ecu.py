@@ -7,10 +7,11 @@ takes the service's torque request. :func:`run_realtime` drives it on a python-c
 fixed rate; the demo runs it in a thread, the HIL tests as a process (``python -m sim vehicle``).
 
 The driver follows a :class:`DriverScript`: a list of timed events (engage with a set speed,
-set-speed changes, brake, accelerator override, cancel) and road/load changes (a hill, a heavier
-load) that the cruise service is never told about. Before engaging, and whenever the request
-is inactive, the driver drives: a human-like speed keeper with a slow wander, which is what the
-service's controller identifies the car from (DESIGN.md §2b).
+set-speed changes, brake, accelerator override, cancel) and road/load changes (a hill, stepped
+or ramped over a vertical curve; a heavier load) that the cruise service is never told about.
+Before engaging, and whenever the request is inactive, the driver drives: a human-like speed
+keeper with a slow wander, which is what the service's controller identifies the car from
+(DESIGN.md §2b).
 """
 
 from __future__ import annotations
@@ -56,7 +57,11 @@ class DriverEvent:
         set_speed_mps: new set speed on the cruise command.
         engage, resume, cancel: press that button (held ``press_s``).
         brake_s, accel_s: press the pedal for that many seconds.
-        grade_percent: the road's grade from now on.
+        grade_percent: the road's grade from now on, % (rise per run × 100).
+        grade_ramp_s: 0 (default): the grade steps to ``grade_percent`` at ``time_s``. > 0: it
+            moves linearly, in percent, from its value at ``time_s`` to ``grade_percent`` over
+            this many seconds (a vertical curve: tens of metres of road at cruising speed).
+            Needs ``grade_percent``.
         extra_load_kg: load added to the vehicle from now on (total, not incremental).
         driver_speed_mps: the speed the driver aims for when driving by hand.
     """
@@ -69,8 +74,20 @@ class DriverEvent:
     brake_s: float = 0.0
     accel_s: float = 0.0
     grade_percent: float | None = None
+    grade_ramp_s: float = 0.0
     extra_load_kg: float | None = None
     driver_speed_mps: float | None = None
+
+    def __post_init__(self) -> None:
+        ramp = self.grade_ramp_s
+        if isinstance(ramp, bool) or not isinstance(ramp, int | float) or not math.isfinite(ramp):
+            raise ValueError(f"grade_ramp_s: must be a finite number of seconds, got {ramp!r}")
+        if ramp < 0.0:
+            raise ValueError(f"grade_ramp_s: must be >= 0 s, got {ramp}")
+        if ramp > 0.0 and self.grade_percent is None:
+            raise ValueError(
+                f"grade_ramp_s: {ramp} s given without grade_percent (a ramp needs a target grade)"
+            )
 
 
 @dataclass(frozen=True)
@@ -156,6 +173,9 @@ class VehicleEcu:
         self._request: tuple[bool, float, float] = (False, 0.0, -math.inf)  # active, nm, at
         self._frozen: dict[str, float] = {}
         self._wander = 0.0
+        self._grade_percent = 100.0 * math.tan(script.vehicle.grade_rad)  # the road's, %
+        # (from s, from %, to %, over s) while a grade ramp is under way
+        self._grade_ramp: tuple[float, float, float, float] | None = None
         self.applied_request = False
 
     # ---------------------------------------------------------------- inputs
@@ -196,11 +216,34 @@ class VehicleEcu:
             if e.driver_speed_mps is not None:
                 self.driver_speed_mps = e.driver_speed_mps
             params = self.vehicle.params
-            if e.grade_percent is not None:
+            if e.grade_percent is not None and e.grade_ramp_s > 0.0:
+                start = self._ramped_grade_percent(e.time_s)
+                self._grade_ramp = (e.time_s, start, e.grade_percent, e.grade_ramp_s)
+            elif e.grade_percent is not None:
+                self._grade_ramp = None  # a step ends any ramp under way
+                self._grade_percent = e.grade_percent
                 params = params.on_grade(e.grade_percent)
             if e.extra_load_kg is not None:
                 params = replace(params, mass_kg=self.script.vehicle.mass_kg + e.extra_load_kg)
             self.vehicle.params = params
+        self._follow_grade_ramp()
+
+    def _ramped_grade_percent(self, at_s: float) -> float:
+        """The road's grade at ``at_s`` (s), %: the ramp under way interpolated, else the last."""
+        if self._grade_ramp is None:
+            return self._grade_percent
+        since_s, start, end, over_s = self._grade_ramp
+        fraction = min(max((at_s - since_s) / over_s, 0.0), 1.0)
+        return end if fraction >= 1.0 else start + fraction * (end - start)
+
+    def _follow_grade_ramp(self) -> None:
+        """Set the vehicle's grade to the ramp's value now (held over the coming step)."""
+        if self._grade_ramp is None:
+            return
+        self._grade_percent = self._ramped_grade_percent(self.time_s)
+        self.vehicle.params = self.vehicle.params.on_grade(self._grade_percent)
+        if self._grade_percent == self._grade_ramp[2]:
+            self._grade_ramp = None
 
     def _driver_torque_nm(self) -> float:
         """A driver keeping ``driver_speed_mps`` by hand, with a slow human wander."""
