@@ -150,6 +150,34 @@ class DesignConfig(_Section):
 
 
 class ControllerConfig(_Section):
+    """The speed controller. ``form = "vehicle"`` (the default) identifies the car by its
+    structure and plans through the powertrain (docs/controller.md); ``"window"`` is the paper's
+    literal window regression on period means (``window`` .. ``rcond`` apply to it only)."""
+
+    form: Literal["vehicle", "window"] = "vehicle"
+    plan_horizon_s: float = Field(2.0, gt=0, le=10, description="vehicle form: planning horizon, s")
+    smoothness_s2: float = Field(
+        0.02, ge=0, le=10, description="vehicle form: weight of request steps (accel units), s²"
+    )
+    conservative_sigmas: float = Field(
+        2.0, ge=0, le=10, description="vehicle form: gain margin (std) until the car is identified"
+    )
+    max_dead_time_s: float = Field(
+        0.25, ge=0, le=1.0, description="vehicle form: largest powertrain dead time considered, s"
+    )
+    prior_lag_s: float = Field(
+        0.3, ge=0, le=5.0, description="vehicle form: powertrain lag assumed until identified, s"
+    )
+    capability_margin: float = Field(
+        0.8, gt=0, le=1, description="vehicle form: share of the identified capability used"
+    )
+    governor_gap_mps: float = Field(
+        0.2, ge=0, le=5, description="a saturated controller this far behind holds the reference"
+    )
+    mass_min_kg: float = Field(800.0, gt=0, description="vehicle form: lightest car believed, kg")
+    mass_max_kg: float = Field(4000.0, gt=0, description="vehicle form: heaviest car believed, kg")
+    wheel_radius_min_m: float = Field(0.25, gt=0, description="vehicle form: smallest wheel, m")
+    wheel_radius_max_m: float = Field(0.40, gt=0, description="vehicle form: largest wheel, m")
     window: int = Field(20, ge=4, le=500, description="estimates in the identification window")
     horizon: int = Field(10, ge=1, le=200, description="control periods designed ahead")
     identification: Literal["inverse", "forward"] = "forward"
@@ -164,13 +192,51 @@ class ControllerConfig(_Section):
     )
     rcond: float = Field(1e-9, gt=0, lt=1)
 
+    @model_validator(mode="after")
+    def _ranges(self) -> ControllerConfig:
+        if self.mass_min_kg >= self.mass_max_kg:
+            raise ValueError("mass_min_kg: must be below mass_max_kg")
+        if self.wheel_radius_min_m >= self.wheel_radius_max_m:
+            raise ValueError("wheel_radius_min_m: must be below wheel_radius_max_m")
+        return self
+
 
 class ReferenceConfig(_Section):
-    """Comfort limits of the set-speed shaping."""
+    """Comfort limits of the set-speed shaping, inside ISO 15622's envelope for ACC
+    (+2.0 / −3.5 m/s², the braking figure a 2 s average; jerk 2.5 m/s³ at speed, 5 below
+    5 m/s). The reference keeps a margin below the envelope (1.8 / 3.2 m/s²) so that the
+    controller can still close an error while the reference accelerates or brakes at its
+    limit; the controller's desired trajectory keeps to the envelope itself."""
 
-    max_accel_mps2: float = Field(2.0, gt=0, le=10)
-    max_decel_mps2: float = Field(3.5, gt=0, le=10)
-    max_jerk_mps3: float = Field(2.5, gt=0, le=50)
+    max_accel_mps2: float = Field(
+        1.8, gt=0, le=2.0, description="reference's largest acceleration, m/s²"
+    )
+    max_decel_mps2: float = Field(
+        3.2, gt=0, le=3.5, description="reference's largest deceleration, m/s²"
+    )
+    envelope_accel_mps2: float = Field(
+        2.0, gt=0, le=2.0, description="the car's largest acceleration, m/s² (ISO 15622: 2.0)"
+    )
+    envelope_decel_mps2: float = Field(
+        3.5, gt=0, le=3.5, description="the car's largest deceleration, m/s² (ISO 15622: 3.5)"
+    )
+    max_jerk_mps3: float = Field(
+        2.5, gt=0, le=5.0, description="largest jerk at speed, m/s³ (comfort: 2.5)"
+    )
+    max_jerk_low_speed_mps3: float = Field(
+        5.0, gt=0, le=5.0, description="largest jerk below low_speed_mps, m/s³ (comfort: 5)"
+    )
+    low_speed_mps: float = Field(
+        5.0, ge=0, le=20, description="below this speed the low-speed jerk limit applies, m/s"
+    )
+
+    @model_validator(mode="after")
+    def _inside_envelope(self) -> ReferenceConfig:
+        if self.max_accel_mps2 > self.envelope_accel_mps2:
+            raise ValueError("max_accel_mps2: must not exceed envelope_accel_mps2")
+        if self.max_decel_mps2 > self.envelope_decel_mps2:
+            raise ValueError("max_decel_mps2: must not exceed envelope_decel_mps2")
+        return self
 
 
 class SafetyConfig(_Section):

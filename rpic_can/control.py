@@ -63,6 +63,7 @@ class ControlStatus(Enum):
     DESIGNED = "designed"  # the designed input was applied
     PRIOR = "prior"  # this window's fit was unusable: designed with the last good fit
     HOLD = "hold"  # the fit was unusable: the last applied input is held
+    CONSERVATIVE = "conservative"  # designed with a cautious gain: the car is not identified yet
 
 
 @dataclass(frozen=True)

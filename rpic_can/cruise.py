@@ -26,7 +26,9 @@ import numpy as np
 
 from rpic_can.config import ServiceConfig
 from rpic_can.control import ControlStatus, ParameterInvariantController
+from rpic_can.cruise_controller import CommandLimits, CruiseController, PeriodInput
 from rpic_can.design import design_alpha
+from rpic_can.estimator import EstimatorSettings
 from rpic_can.fusion import FusionResult, fuse, max_corrupted
 from rpic_can.reference import ReferenceLimits, ReferenceShaper
 from rpic_can.safety import (
@@ -39,11 +41,15 @@ from rpic_can.safety import (
     Transition,
 )
 from rpic_can.validity import ReceiveSnapshot, ValidityConfig
+from rpic_can.vehicle_control import VehicleControlSettings, VehicleCruiseController
+from rpic_can.window_cruise import WindowCruiseController
 
 __all__ = [
     "CruiseControl",
     "TickResult",
     "gate_config",
+    "make_controller",
+    "reference_limits",
     "request_signals",
     "status_signals",
     "validity_config",
@@ -73,6 +79,8 @@ class TickResult:
         applied_nm: the powertrain's applied torque (NaN when stale).
         designed: a control period ended on this tick and the controller ran.
         controller_status: what the controller did at its latest step.
+        governed: the reference was held at the latest design because the controller was
+            saturated with the car behind it (the reference governor).
     """
 
     tick: int
@@ -94,6 +102,7 @@ class TickResult:
     applied_nm: float
     designed: bool
     controller_status: ControlStatus
+    governed: bool = False
 
     @property
     def trusted_mask(self) -> int:
@@ -143,32 +152,75 @@ def gate_config(config: ServiceConfig) -> GateConfig:
     )
 
 
-class CruiseControl:
-    """Fusion, α design, control and command gate, one tick at a time."""
+def reference_limits(config: ServiceConfig) -> ReferenceLimits:
+    """The comfort limits of the set-speed shaping from the service configuration."""
+    r = config.reference
+    return ReferenceLimits(
+        max_accel_mps2=r.max_accel_mps2,
+        max_decel_mps2=r.max_decel_mps2,
+        max_jerk_mps3=r.max_jerk_mps3,
+        max_jerk_low_speed_mps3=r.max_jerk_low_speed_mps3,
+        low_speed_mps=r.low_speed_mps,
+    )
 
-    def __init__(self, config: ServiceConfig) -> None:
+
+def make_controller(config: ServiceConfig) -> CruiseController:
+    """The speed controller ``config.controller.form`` names, set up from the configuration."""
+    c = config.controller
+    if c.form == "window":
+        return WindowCruiseController(
+            ParameterInvariantController(
+                window=c.window,
+                horizon=c.horizon,
+                u_min=config.safety.torque_min_nm,
+                u_max=config.safety.torque_max_nm,
+                excitation=c.excitation_nm,
+                rcond=c.rcond,
+                identification=c.identification,
+                input_gain_sign=c.input_gain_sign,
+                max_condition=c.max_condition,
+            )
+        )
+    settings = VehicleControlSettings(
+        horizon_s=c.plan_horizon_s,
+        smoothness_s2=c.smoothness_s2,
+        conservative_sigmas=c.conservative_sigmas,
+        max_dead_time_s=c.max_dead_time_s,
+        prior_lag_s=c.prior_lag_s,
+        capability_margin=c.capability_margin,
+        estimator=EstimatorSettings(
+            mass_min_kg=c.mass_min_kg,
+            mass_max_kg=c.mass_max_kg,
+            wheel_radius_min_m=c.wheel_radius_min_m,
+            wheel_radius_max_m=c.wheel_radius_max_m,
+        ),
+    )
+    return VehicleCruiseController(settings, config.loop.tick_s, config.loop.ticks_per_control)
+
+
+class CruiseControl:
+    """Fusion, α design, control and command gate, one tick at a time.
+
+    Args:
+        config: the service configuration.
+        controller: the speed controller; by default the one ``config.controller.form``
+            names (:func:`make_controller`). The simulator swaps in its baselines here.
+    """
+
+    def __init__(self, config: ServiceConfig, controller: CruiseController | None = None) -> None:
         self.config = config
-        c = config.controller
         self._sensors = config.sensor_names
         self._gains = np.array([config.sensors.by_name(n).gain for n in self._sensors])
         self._stds = np.array([config.sensors.by_name(n).std_mps for n in self._sensors])
         self._period_ticks = config.loop.ticks_per_control
         self._period_s = config.loop.control_period_s
-        self.controller = ParameterInvariantController(
-            window=c.window,
-            horizon=c.horizon,
-            u_min=config.safety.torque_min_nm,
-            u_max=config.safety.torque_max_nm,
-            excitation=c.excitation_nm,
-            rcond=c.rcond,
-            identification=c.identification,
-            input_gain_sign=c.input_gain_sign,
-            max_condition=c.max_condition,
+        self.controller: CruiseController = (
+            controller if controller is not None else make_controller(config)
         )
-        r = config.reference
-        self.reference = ReferenceShaper(
-            ReferenceLimits(r.max_accel_mps2, r.max_decel_mps2, r.max_jerk_mps3)
-        )
+        s = config.safety
+        self.limits = CommandLimits(s.torque_min_nm, s.torque_max_nm, s.rate_limit_nm_per_s)
+        self._reference_limits = reference_limits(config)
+        self.reference = ReferenceShaper(self._reference_limits)
         self.gate = CommandGate(gate_config(config))
         self._tick = -1
         self._acc_estimate = 0.0
@@ -177,6 +229,16 @@ class CruiseControl:
         self._acc_applied = 0.0
         self._acc_applied_n = 0
         self._held_nm = math.nan
+        self._ramp_from_nm = math.nan
+        self._ramp_ticks = 0  # ticks of the current ramp still to go (0: hold _held_nm)
+        self._ramp_done = 0
+        self._last_sent_nm = math.nan
+        self._governed = False
+        self.governed_periods = 0
+        self._last_period_mps = math.nan
+        self._measured_accel_mps2 = math.nan
+        self._reference_from_mps = math.nan
+        self._reference_ticks = 0
         self._alpha = config.design.alpha_fallback
         self._alpha_bound: float | None = None
 
@@ -188,12 +250,13 @@ class CruiseControl:
         """Run the numeric path on made-up data, on scratch objects, before the loop starts.
 
         The first call of each numeric routine (fusion over every number of valid sensors,
-        the α design, the window fit and plan, the reference plan) costs more than later ones:
-        library code is paged in and its symbols bound, and an emulator translates machine code
-        it has not run yet. In the HIL VM that made one tick 0.1–0.2 s late right after the
-        first frames. This instance is not touched: its ticks are the same with or without.
+        the α design, the controller's identification and plan, the reference plan) costs more
+        than later ones: library code is paged in and its symbols bound, and an emulator
+        translates machine code it has not run yet. In the HIL VM that made one tick 0.1–0.2 s
+        late right after the first frames. This instance is not touched: its ticks are the same
+        with or without.
         """
-        scratch = CruiseControl(self.config)
+        scratch = CruiseControl(self.config, make_controller(self.config))
         f = self.config.fusion
         rng = np.random.default_rng(0)
         for count in range(len(self._sensors), 0, -1):
@@ -214,14 +277,27 @@ class CruiseControl:
         )
         controller = scratch.controller
         scratch.reference.reset(10.0)
-        for k in range(controller.window + 2):
+        periods = 24
+        for k in range(periods * self._period_ticks):
             speed, torque = 10.0 + 0.01 * k, 100.0 + 10.0 * (k % 3)
-            if k < controller.window // 2:
-                controller.observe(speed, torque if k else None)
-                controller.identify()
+            controller.observe_tick(speed, 1e-3, torque, torque if k else math.nan)
+            if (k + 1) % self._period_ticks:
                 continue
-            plan = scratch.reference.plan(12.0, controller.horizon, self._period_s)
-            controller.step(speed, design.alpha, plan, applied=torque)
+            ref = scratch.reference.plan(12.0, controller.horizon, self._period_s)
+            controller.control_period(
+                PeriodInput(
+                    estimate_mps=speed,
+                    information=1e4,
+                    applied_mean_nm=torque,
+                    design=k >= periods * self._period_ticks // 2,
+                    alpha=design.alpha,
+                    reference_mps=ref,
+                    last_request_nm=torque,
+                    limits=self.limits,
+                    accel_max_mps2=self.config.reference.envelope_accel_mps2,
+                    decel_max_mps2=self.config.reference.envelope_decel_mps2,
+                )
+            )
 
     def force_fault(self, now_s: float, fault: FaultCode) -> GateOutput:
         """Latch a fault seen outside the numeric path (internal error, loop overrun)."""
@@ -243,6 +319,12 @@ class CruiseControl:
             if cruise is not None
             else math.nan
         )
+        controller_fault = self.controller.observe_tick(
+            fused.estimate if fused is not None else math.nan,
+            fused.variance if fused is not None else math.inf,
+            applied,
+            self._last_sent_nm,
+        )
         if fused is not None:
             self._acc_estimate += fused.estimate
             self._acc_variance += fused.variance
@@ -253,20 +335,33 @@ class CruiseControl:
 
         designed = False
         if (self._tick + 1) % self._period_ticks == 0:
-            designed = self._control_period(set_speed)
+            designed = self._control_period(set_speed, applied)
 
         state_before = self.gate.state
         if state_before is GateState.ENGAGED:
-            request = self._held_nm  # a non-finite request is the gate's INVALID_REQUEST fault
+            request = self._request_now()  # non-finite: the gate's INVALID_REQUEST fault
         else:
             request = applied if math.isfinite(applied) else 0.0
-        gate = self.gate.step_snapshot(snapshot, request)
+        if controller_fault is not None and state_before in (GateState.ENGAGED, GateState.PAUSED):
+            gate = self.gate.force_fault(snapshot.time_s, controller_fault)
+        else:
+            gate = self.gate.step_snapshot(snapshot, request)
         if gate.state is not state_before and gate.state is GateState.ENGAGED:
             # Entering control: the reference starts at the measured speed and the request
             # continues from the applied torque until the next design.
+            # It starts with the car's acceleration (from the last two period means), so that
+            # taking over from a driver who is accelerating or braking is jerk-limited too.
             start = fused.estimate if fused is not None else self.reference.speed_mps
-            self.reference.reset(start)
+            accel = self._measured_accel_mps2
+            if not math.isfinite(accel):
+                accel = 0.0
+            lim = self._reference_limits
+            self.reference.reset(start, min(max(accel, -lim.max_decel_mps2), lim.max_accel_mps2))
+            self._reference_from_mps = math.nan
             self._held_nm = applied if math.isfinite(applied) else 0.0
+            self._ramp_ticks = 0
+            self.controller.engage(start, self._held_nm)
+        self._last_sent_nm = gate.command.torque_nm if gate.command.active else math.nan
 
         trusted_valid = tuple(bool(t) for t in fused.mask) if fused is not None else ()
         return TickResult(
@@ -283,13 +378,25 @@ class CruiseControl:
             information=fused.information if fused is not None else 0.0,
             alpha=self._alpha,
             alpha_bound=self._alpha_bound,
-            reference_mps=self.reference.speed_mps,
+            reference_mps=self._reference_now(),
             set_speed_mps=set_speed,
             requested_nm=self._held_nm,
             applied_nm=applied,
             designed=designed,
             controller_status=self.controller.status,
+            governed=self._governed,
         )
+
+    def _request_now(self) -> float:
+        """The request this tick: the held value, or the next point of the current ramp."""
+        if self._ramp_ticks > 0:
+            self._ramp_done += 1
+            share = self._ramp_done / self._period_ticks
+            if self._ramp_done >= self._period_ticks:
+                self._ramp_ticks = 0
+                return self._held_nm
+            return self._ramp_from_nm + share * (self._held_nm - self._ramp_from_nm)
+        return self._held_nm
 
     # ------------------------------------------------------------------ pieces
     def _fuse(self, snapshot: ReceiveSnapshot) -> tuple[list[float], FusionResult | None]:
@@ -336,8 +443,11 @@ class CruiseControl:
                 j += 1
         return tuple(out)
 
-    def _control_period(self, set_speed: float) -> bool:
-        """End of a control period: observe or design. Returns whether the controller ran."""
+    def _control_period(self, set_speed: float, applied: float) -> bool:
+        """End of a control period: the controller observes or designs; the reference moves.
+
+        Returns whether the controller designed.
+        """
         n = self._acc_fused
         estimate = self._acc_estimate / n if n else math.nan
         # Variance of a mean of n estimates with independent noise: Σ var / n².
@@ -345,27 +455,84 @@ class CruiseControl:
         applied_mean = self._acc_applied / self._acc_applied_n if self._acc_applied_n else math.nan
         self._acc_estimate = self._acc_variance = self._acc_applied = 0.0
         self._acc_fused = self._acc_applied_n = 0
-        # The torque applied over the period that just ended is the input that took the
-        # previous period's mean speed to this one's (u(k−1) of the controller's window).
-        previous_applied = applied_mean if math.isfinite(applied_mean) else None
-        if not math.isfinite(estimate):
-            self.controller.reset()  # no speed this period: the window would have a hole
-            return False
-        if previous_applied is None:
-            self.controller.reset()  # no applied torque last period: restart the window
+        self._measured_accel_mps2 = (estimate - self._last_period_mps) / self._period_s
+        self._last_period_mps = estimate
         engaged = self.gate.state is GateState.ENGAGED
-        if not engaged or not math.isfinite(set_speed):
-            self.controller.observe(estimate, previous_applied)
-            self.controller.identify()
-            if not engaged:
-                self.reference.reset(estimate)
-            return False
-        d = self.config.design
-        design = design_alpha(
-            d.alpha_star, d.eta_mps2, d.sigma_mps2, information, d.alpha_max, d.alpha_fallback
+        if not engaged and math.isfinite(estimate):
+            self.reference.reset(estimate)
+        design = engaged and math.isfinite(set_speed) and math.isfinite(estimate)
+        limits = self._reference_limits
+        reference = np.empty(0)
+        alpha = self._alpha
+        if design:
+            d = self.config.design
+            result = design_alpha(
+                d.alpha_star, d.eta_mps2, d.sigma_mps2, information, d.alpha_max, d.alpha_fallback
+            )
+            alpha = result.alpha
+            self._alpha, self._alpha_bound = result.alpha, result.bound
+            capability = self.controller.capability(self.limits)
+            if capability is not None:
+                limits = limits.within(
+                    capability.accel_max_mps2, capability.decel_max_mps2, capability.jerk_max_mps3
+                )
+            reference = self.reference.plan(
+                set_speed, self.controller.horizon, self._period_s, limits
+            )
+        last_request = self._last_sent_nm
+        if not math.isfinite(last_request):
+            last_request = self._held_nm if math.isfinite(self._held_nm) else 0.0
+        plan = self.controller.control_period(
+            PeriodInput(
+                estimate_mps=estimate,
+                information=information,
+                applied_mean_nm=applied_mean,
+                design=design,
+                alpha=alpha,
+                reference_mps=reference,
+                last_request_nm=last_request,
+                limits=self.limits,
+                accel_max_mps2=self.config.reference.envelope_accel_mps2,
+                decel_max_mps2=self.config.reference.envelope_decel_mps2,
+            )
         )
-        self._alpha, self._alpha_bound = design.alpha, design.bound
-        plan = self.reference.plan(set_speed, self.controller.horizon, self._period_s)
-        self._held_nm = self.controller.step(estimate, design.alpha, plan, applied=previous_applied)
-        self.reference.advance(set_speed, self._period_s)
+        if plan is None:
+            return False
+        if plan.ramp:
+            self._ramp_from_nm = last_request
+            self._ramp_ticks = self._period_ticks
+            self._ramp_done = 0
+        else:
+            self._ramp_ticks = 0
+        self._held_nm = plan.request_nm
+        # The reference governor: a saturated controller with the car behind the reference by
+        # more than governor_gap_mps (in the direction the reference is heading) holds the
+        # reference where it is until the car has caught up.
+        behind = self.reference.speed_mps - estimate
+        heading = set_speed - self.reference.speed_mps
+        gap = self.config.controller.governor_gap_mps
+        self._governed = (
+            plan.saturated != 0
+            and plan.saturated * behind > gap
+            and (plan.saturated * heading > 0.0 or plan.saturated * self.reference.accel_mps2 > 0.0)
+        )
+        self._reference_from_mps = self.reference.speed_mps
+        if self._governed:
+            self.governed_periods += 1
+        else:
+            self.reference.advance(set_speed, self._period_s, limits)
+        self._reference_ticks = 0
         return True
+
+    def _reference_now(self) -> float:
+        """The reference at this tick: between the period's start and end value, on a line.
+
+        The controller aims at the reference at each period's end; between ends the car should
+        be on the straight line between them (what the ride is judged against, tick by tick).
+        """
+        if not math.isfinite(self._reference_from_mps) or self.gate.state is not GateState.ENGAGED:
+            return self.reference.speed_mps
+        share = min(self._reference_ticks / self._period_ticks, 1.0)
+        self._reference_ticks += 1
+        end = self.reference.speed_mps
+        return self._reference_from_mps + share * (end - self._reference_from_mps)

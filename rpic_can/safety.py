@@ -73,6 +73,8 @@ class FaultCode(IntEnum):
     INVALID_REQUEST = 5
     INTERNAL_ERROR = 6
     LOOP_OVERRUN = 7
+    ESTIMATOR_DIVERGED = 8
+    IMPLAUSIBLE_INPUT = 9
 
 
 class TransitionReason(StrEnum):
@@ -93,6 +95,8 @@ class TransitionReason(StrEnum):
     INVALID_REQUEST = "invalid_request"
     INTERNAL_ERROR = "internal_error"
     LOOP_OVERRUN = "loop_overrun"
+    ESTIMATOR_DIVERGED = "estimator_diverged"
+    IMPLAUSIBLE_INPUT = "implausible_input"
 
 
 _FAULT_OF_REASON: dict[TransitionReason, FaultCode] = {
@@ -103,6 +107,8 @@ _FAULT_OF_REASON: dict[TransitionReason, FaultCode] = {
     TransitionReason.INVALID_REQUEST: FaultCode.INVALID_REQUEST,
     TransitionReason.INTERNAL_ERROR: FaultCode.INTERNAL_ERROR,
     TransitionReason.LOOP_OVERRUN: FaultCode.LOOP_OVERRUN,
+    TransitionReason.ESTIMATOR_DIVERGED: FaultCode.ESTIMATOR_DIVERGED,
+    TransitionReason.IMPLAUSIBLE_INPUT: FaultCode.IMPLAUSIBLE_INPUT,
 }
 _REASON_OF_FAULT = {code: reason for reason, code in _FAULT_OF_REASON.items()}
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
 from rpic_can.cruise import CruiseControl, TickResult, validity_config
+from rpic_can.cruise_controller import CruiseController
 from rpic_can.validity import Receiver
 from sim.ecu import DriverScript, SensorAttack, VehicleEcu
 
@@ -40,17 +41,20 @@ def simulate(
     attacks: tuple[SensorAttack, ...] = (),
     seed: int = 0,
     silenced: Callable[[float], frozenset[str]] | None = None,
+    controller: CruiseController | None = None,
 ) -> list[SimulatedTick]:
     """Run ``duration_s`` simulated seconds at the configured tick rate.
 
     Args:
         silenced: time (s) → names of ECU messages that are not sent at that time (a stopped
             sensor, a dead ECU).
+        controller: the speed controller behind the service's tick (default: the one the
+            configuration names); the baselines are swapped in here, nothing else changes.
     """
     codec = Codec()
     ecu = VehicleEcu(script, codec=codec, attacks=attacks, seed=seed)
     receiver = Receiver(codec, validity_config(config))
-    cruise = CruiseControl(config)
+    cruise = CruiseControl(config, controller)
     tick_s = config.loop.tick_s
     request_id = codec.spec("TORQUE_REQUEST").frame_id
     counter = 0

@@ -298,7 +298,7 @@ def test_unknown_ids_are_rejected_as_unknown(codec: Codec, frame_id: int) -> Non
         ("POWERTRAIN_STATUS", {"APPLIED_TORQUE": -10001}),
         ("TORQUE_REQUEST", {"TORQUE_REQUEST": 10001}),
         ("RPIC_STATUS", {"STATE": 5}),
-        ("RPIC_STATUS", {"FAULT_CODE": 8}),
+        ("RPIC_STATUS", {"FAULT_CODE": 10}),
         ("RPIC_STATUS", {"ALPHA": 10001}),
     ],
 )

@@ -121,7 +121,10 @@ def test_replay_is_deterministic_across_runs_and_hash_seeds(drive: Drive, tmp_pa
 def test_a_different_configuration_is_noticed(drive: Drive) -> None:
     """The comparison can fail: replaying with other controller settings does not match."""
     config = parse_config(
-        {**dict(read_journal(drive.journal_files).header.config), "controller": {"window": 12}}
+        {
+            **dict(read_journal(drive.journal_files).header.config),
+            "controller": {"smoothness_s2": 0.5},
+        }
     )
     replay = replay_journal(read_journal(drive.journal_files), config)
     ticks = replay.run()

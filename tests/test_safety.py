@@ -257,7 +257,12 @@ def test_every_state_and_reason_appears_in_the_table() -> None:
     assert {c[0] for c in TABLE} == set(GateState)
     assert {c[2] for c in TABLE} == set(GateState)
     covered = {c[3] for c in TABLE} | {c[4] for c in TABLE}
-    external = {R.INTERNAL_ERROR, R.LOOP_OVERRUN}  # only via force_fault
+    external = {  # only via force_fault
+        R.INTERNAL_ERROR,
+        R.LOOP_OVERRUN,
+        R.ESTIMATOR_DIVERGED,
+        R.IMPLAUSIBLE_INPUT,
+    }
     assert covered - {None} == set(TransitionReason) - external
 
 

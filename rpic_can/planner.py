@@ -1,0 +1,280 @@
+"""The torque request planned over the horizon, through the powertrain, within the gate's limits.
+
+Given the estimated car (speed ``v``, gain ``g``, road load ``d``: :mod:`rpic_can.estimator`) and
+powertrain (lag ``γ`` and dead time ``δ``: :mod:`rpic_can.powertrain_lag`), the request targets
+``R_0..R_{N−1}`` at the ends of the next ``N`` control periods are chosen to minimise
+
+    Σ_m (v(m) − s(m))²  +  w Σ_j (g (R_j − R_{j−1}))²
+
+where ``v(m)`` is the predicted speed at the end of period ``m`` and ``s`` the desired
+trajectory (the α-trajectory over the shaped reference), subject to the command gate's torque
+limits ``T_min ≤ R_j ≤ T_max`` and its rate limit. Within a period the request moves on a
+straight line from ``R_{j−1}`` to ``R_j`` (one step per tick), so the rate limit per tick is met
+exactly when ``|R_j − R_{j−1}| ≤ ρ P Δt``. The prediction is linear in ``R``: requests in flight
+(sent, not yet acted on) delay by ``δ`` ticks, then ``T(t+1) = T(t) + γ (c(t−δ) − T(t))`` and
+``v(t+1) = v(t) + Δt (g (T(t) + T(t+1))/2 − d)``.
+
+The smoothness term is weighted in acceleration units (``g ΔR`` is the change of acceleration a
+request step makes), so one weight ``w`` (s²) suits every car. The problem is bounded least
+squares; it is solved by a projected-Newton active-set method on its normal equations (the
+reachable torque range after ``j+1`` rate-limited steps is a box, intersected with the torque
+limits), checked in the tests against ``scipy.optimize.lsq_linear``. A final forward pass clips
+every step to the rate limit, so the returned plan is always feasible for the gate, and its
+first step — the one applied — is exactly the constrained optimum's.
+
+Pure; numpy and ``scipy.signal.lfilter`` only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import numpy.typing as npt
+from scipy.linalg import lapack
+from scipy.signal import lfilter
+
+FloatArray = npt.NDArray[np.float64]
+
+__all__ = ["BoxQpResult", "TorquePlan", "plan_torque", "solve_box_qp"]
+
+
+@dataclass(frozen=True)
+class BoxQpResult:
+    """``argmin ½ xᵀHx + fᵀx`` over ``lo ≤ x ≤ hi``.
+
+    Attributes:
+        x: the minimiser found (always within the box).
+        iterations: Newton iterations taken.
+        converged: the KKT conditions hold at ``x`` (to a relative tolerance).
+        gradient: ``H x + f`` at ``x`` (its sign at a bound tells which way it pushes).
+    """
+
+    x: FloatArray
+    iterations: int
+    converged: bool
+    gradient: FloatArray
+
+
+def solve_box_qp(
+    h: FloatArray,
+    f: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    x0: FloatArray | None = None,
+    max_iter: int = 30,
+) -> BoxQpResult:
+    """Box-constrained convex QP by projected Newton with an active set (``h`` positive definite).
+
+    The unconstrained minimiser is tried first (most plans touch no bound). Otherwise each
+    iteration fixes the variables that sit on a bound with the gradient pushing outward, solves
+    the Newton system on the rest, and takes the projected step (halved until the objective does
+    not rise). Stops when ``x`` no longer moves; ``converged`` then reports the KKT conditions.
+    """
+    if np.any(lo > hi):
+        raise ValueError("lo, hi: every lower bound must be <= its upper bound")
+    scale = max(float(np.abs(np.diag(h)).max()), 1e-300)
+    x = _solve_spd(h, -f)
+    if x is not None and bool(np.all(x >= lo)) and bool(np.all(x <= hi)):
+        return BoxQpResult(x, 1, True, h @ x + f)
+    start = x if x0 is None or x is None else x0
+    x = np.clip(start if start is not None else np.zeros_like(f), lo, hi)
+    tol = 1e-10 * max(1.0, float(np.abs(f).max()) / scale)
+
+    def objective(z: FloatArray) -> float:
+        return float(0.5 * z @ (h @ z) + f @ z)
+
+    grad = h @ x + f
+    value = objective(x)
+    for iteration in range(2, max_iter + 2):
+        fixed = ((x <= lo) & (grad > 0.0)) | ((x >= hi) & (grad < 0.0))
+        free = ~fixed
+        if not free.any():
+            return BoxQpResult(x, iteration, True, grad)
+        target = x.copy()
+        rhs = -f[free]
+        if fixed.any():
+            rhs -= h[free][:, fixed] @ x[fixed]
+        solved = _solve_spd(h[free][:, free], rhs)
+        if solved is None:
+            break
+        target[free] = solved
+        step = target - x
+        t = 1.0
+        while True:
+            candidate = np.clip(x + t * step, lo, hi)
+            new_value = objective(candidate)
+            if new_value <= value + 1e-15 * abs(value) or t < 1e-6:
+                break
+            t *= 0.5
+        moved = float(np.abs(candidate - x).max())
+        x, value = candidate, new_value
+        grad = h @ x + f
+        if moved <= tol * (1.0 + float(np.abs(x).max())):
+            free_now = ~(((x <= lo) & (grad > 0.0)) | ((x >= hi) & (grad < 0.0)))
+            kkt = float(np.abs(grad[free_now]).max()) if free_now.any() else 0.0
+            ok = kkt <= 1e-6 * scale * (1.0 + float(np.abs(x).max()))
+            return BoxQpResult(x, iteration, ok, grad)
+    return BoxQpResult(x, max_iter, False, grad)
+
+
+def _solve_spd(a: FloatArray, b: FloatArray) -> FloatArray | None:
+    """``a⁻¹ b`` for a symmetric positive definite ``a`` (LAPACK's posv), None if it is not."""
+    _, solution, info = lapack.dposv(a, b)
+    if info != 0:
+        return None
+    result: FloatArray = solution
+    return result
+
+
+@dataclass(frozen=True)
+class TorquePlan:
+    """A planned request.
+
+    Attributes:
+        requests_nm: ``R_0..R_{N−1}``, the request at the end of each coming period, N·m.
+        predicted_mps: predicted speed at the end of each period under the plan, m/s.
+        saturated: +1 when the first step sits on its upper bound (torque or rate limit) with
+            the cost pushing further up, −1 likewise downward, 0 otherwise.
+        iterations, converged: of the QP solve.
+    """
+
+    requests_nm: FloatArray
+    predicted_mps: FloatArray
+    saturated: int
+    iterations: int
+    converged: bool
+
+
+@lru_cache(maxsize=16)
+def _shift_index(periods: int, ticks_per_period: int) -> tuple[FloatArray, npt.NDArray[np.intp]]:
+    """The difference matrix D (ΔR = D R − R₋₁ e₀) and the tick index of A's Toeplitz entries."""
+    d = np.eye(periods) - np.eye(periods, k=-1)
+    m = np.arange(1, periods + 1)[:, None]
+    j = np.arange(periods)[None, :]
+    index = np.clip((m - j) * ticks_per_period, 0, None).astype(np.intp)
+    return d, index
+
+
+def plan_torque(
+    *,
+    speed_mps: float,
+    gain: float,
+    load_mps2: float,
+    applied_nm: float,
+    lag_gain_per_tick: float,
+    dead_ticks: int,
+    in_flight_nm: Sequence[float],
+    last_request_nm: float,
+    desired_mps: npt.ArrayLike,
+    ticks_per_period: int,
+    tick_s: float,
+    torque_min_nm: float,
+    torque_max_nm: float,
+    rate_limit_nm_per_s: float,
+    smoothness_s2: float,
+    warm_start_nm: FloatArray | None = None,
+) -> TorquePlan:
+    """Plan the request targets for the coming periods; see the module docstring.
+
+    Args:
+        speed_mps, gain, load_mps2: the estimated car now (m/s, 1/(kg·m), m/s²).
+        applied_nm: the torque the powertrain applies now, N·m.
+        lag_gain_per_tick, dead_ticks: the identified powertrain (``γ``, ``δ``).
+        in_flight_nm: the last requests sent, oldest first; the last ``dead_ticks`` of them
+            reach the powertrain over the next ``dead_ticks`` ticks (padded with the oldest
+            known, or ``last_request_nm``, when fewer are given).
+        last_request_nm: the request sent on the last tick (the ramp's start), N·m.
+        desired_mps: ``s(1..N)``, the desired speed at the end of each coming period, m/s.
+        ticks_per_period: ``P``, ticks per control period.
+        torque_min_nm, torque_max_nm, rate_limit_nm_per_s: the gate's limits.
+        smoothness_s2: ``w``, weight of request steps in acceleration units, s².
+        warm_start_nm: a previous plan to start the solver from (same length).
+    """
+    s = np.asarray(desired_mps, dtype=np.float64)
+    n = s.size
+    p = ticks_per_period
+    if n < 1 or s.ndim != 1:
+        raise ValueError(f"desired_mps: need a 1-D trajectory of >= 1 values, got shape {s.shape}")
+    values = (speed_mps, gain, load_mps2, applied_nm, last_request_nm, lag_gain_per_tick)
+    if not all(math.isfinite(v) for v in values) or not np.isfinite(s).all():
+        raise ValueError(
+            "speed_mps, gain, load_mps2, applied_nm, last_request_nm, lag_gain_per_tick, "
+            f"desired_mps: must be finite, got {values} and {s}"
+        )
+    if not gain > 0.0:
+        raise ValueError(f"gain: must be > 0, got {gain}")
+    if not 0.0 < lag_gain_per_tick <= 1.0:
+        raise ValueError(f"lag_gain_per_tick: must be in (0, 1], got {lag_gain_per_tick}")
+    if not torque_min_nm < torque_max_nm:
+        raise ValueError(f"torque_min_nm: {torque_min_nm} must be below {torque_max_nm}")
+    if not rate_limit_nm_per_s > 0.0:
+        raise ValueError(f"rate_limit_nm_per_s: must be > 0, got {rate_limit_nm_per_s}")
+    if not smoothness_s2 >= 0.0:
+        raise ValueError(f"smoothness_s2: must be >= 0, got {smoothness_s2}")
+    ticks = n * p
+    gamma, dt = float(lag_gain_per_tick), float(tick_s)
+    r_prev = min(max(float(last_request_nm), torque_min_nm), torque_max_nm)
+    delay = max(0, int(dead_ticks))
+
+    # Commands reaching the powertrain over the horizon with no change of plan.
+    flight = list(in_flight_nm)[-delay:] if delay else []
+    if len(flight) < delay:
+        flight = [flight[0] if flight else r_prev] * (delay - len(flight)) + flight
+    u_free = np.full(ticks, r_prev)
+    u_free[: min(delay, ticks)] = flight[:ticks]
+    # The same for one unit ramp-step of the request in the first period.
+    u_unit = np.zeros(ticks)
+    ramp = np.minimum((np.arange(ticks - delay) + 1.0) / p, 1.0) if ticks > delay else None
+    if ramp is not None:
+        u_unit[delay:] = ramp
+    # Both through the lag at once: T(t+1) = (1 − γ) T(t) + γ u(t).
+    torques = np.zeros((2, ticks + 1))
+    torques[:, 1:] = lfilter([gamma], [1.0, gamma - 1.0], np.vstack((u_free, u_unit)), axis=1)
+    torques[0, 0] = applied_nm
+    torques[0, 1:] += (1.0 - gamma) ** np.arange(1, ticks + 1) * applied_nm
+    torque_free, torque_unit = torques[0], torques[1]
+    speed_free = np.empty(ticks + 1)
+    speed_free[0] = speed_mps
+    speed_free[1:] = speed_mps + dt * np.cumsum(
+        gain * 0.5 * (torque_free[:-1] + torque_free[1:]) - load_mps2
+    )
+    speed_unit = np.empty(ticks + 1)
+    speed_unit[0] = 0.0
+    speed_unit[1:] = dt * gain * np.cumsum(0.5 * (torque_unit[:-1] + torque_unit[1:]))
+
+    diff, index = _shift_index(n, p)
+    a_step = speed_unit[index]  # speed at the end of period m per unit step ΔR_j
+    ends = speed_free[p::p][:n]
+    # In acceleration units x = g R: v = v_free − R₋₁ A e₀ + (A D / g) x.
+    a_x = (a_step @ diff) / gain
+    target = s - ends + r_prev * a_step[:, 0]
+    w = float(smoothness_s2)
+    h = a_x.T @ a_x + w * (diff.T @ diff)
+    x_prev = gain * r_prev
+    f = -(a_x.T @ target)
+    f[0] -= w * x_prev
+    reach = rate_limit_nm_per_s * p * dt * np.arange(1, n + 1)
+    lo = gain * np.maximum(torque_min_nm, r_prev - reach)
+    hi = gain * np.minimum(torque_max_nm, r_prev + reach)
+    x0 = None if warm_start_nm is None or warm_start_nm.shape != (n,) else gain * warm_start_nm
+    solved = solve_box_qp(h, f, lo, hi, x0)
+    requests = solved.x / gain
+    saturated = 0
+    if requests[0] >= hi[0] / gain - 1e-9 and solved.gradient[0] < 0.0:
+        saturated = 1
+    elif requests[0] <= lo[0] / gain + 1e-9 and solved.gradient[0] > 0.0:
+        saturated = -1
+    # Feasible for the gate step by step (the box only bounds the reachable range).
+    step_max = rate_limit_nm_per_s * p * dt
+    steps = np.diff(requests, prepend=r_prev)
+    if float(np.abs(steps).max()) > step_max * (1.0 + 1e-12):
+        previous = r_prev
+        for j in range(n):
+            value = min(max(float(requests[j]), previous - step_max), previous + step_max)
+            requests[j] = previous = min(max(value, torque_min_nm), torque_max_nm)
+    predicted = ends + a_step @ (diff @ requests) - r_prev * a_step[:, 0]
+    return TorquePlan(requests, predicted, saturated, solved.iterations, solved.converged)
