@@ -9,7 +9,6 @@ import pytest
 from scipy.optimize import lsq_linear
 
 from rpic_can.config import ServiceConfig
-from rpic_can.cruise import CruiseControl
 from rpic_can.cruise_controller import CommandLimits, PeriodInput
 from rpic_can.estimator import EstimatorSettings, VehicleEstimator
 from rpic_can.planner import plan_torque, solve_box_qp
@@ -73,7 +72,7 @@ def test_a_hill_goes_into_the_road_load_not_into_the_gain() -> None:
     """A 6 % grade from tick 2000 on: d rises by g·sin(grade), g stays where it was."""
     params = VehicleParams(torque_lag_s=0.2)
     torque = wandering_torque(4000)
-    est, history = drive_estimator(params, torque, grade_from=2000, grade_percent=6.0)
+    _, history = drive_estimator(params, torque, grade_from=2000, grade_percent=6.0)
     gain_before, load_before = np.mean(np.array(history[1500:2000]), axis=0)
     gain_after, load_after = np.mean(np.array(history[3500:4000]), axis=0)
     grade_load = GRAVITY_MPS2 * math.sin(math.atan(0.06))
