@@ -152,6 +152,10 @@ def gate_config(config: ServiceConfig) -> GateConfig:
     )
 
 
+MAX_HANDOVER_ACCEL_MPS2 = 5.0
+"""Largest acceleration the reference starts with when taking over from the driver, m/s²."""
+
+
 def reference_limits(config: ServiceConfig) -> ReferenceLimits:
     """The comfort limits of the set-speed shaping from the service configuration."""
     r = config.reference
@@ -355,8 +359,11 @@ class CruiseControl:
             accel = self._measured_accel_mps2
             if not math.isfinite(accel):
                 accel = 0.0
-            lim = self._reference_limits
-            self.reference.reset(start, min(max(accel, -lim.max_decel_mps2), lim.max_accel_mps2))
+            # Not clipped to the comfort limits: a driver who releases the accelerator at
+            # 4 m/s² is brought down to them at the jerk limit, not by a step of acceleration.
+            self.reference.reset(
+                start, min(max(accel, -MAX_HANDOVER_ACCEL_MPS2), MAX_HANDOVER_ACCEL_MPS2)
+            )
             self._reference_from_mps = math.nan
             self._held_nm = applied if math.isfinite(applied) else 0.0
             self._ramp_ticks = 0

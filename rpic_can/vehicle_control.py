@@ -100,8 +100,12 @@ def desired_speeds(
     out = np.empty(ref.size - 1)
     previous = float(speed_mps)
     up, down = accel_max_mps2 * period_s, decel_max_mps2 * period_s
+    steps = np.diff(ref)
     for m in range(1, ref.size):
-        previous = min(max(float(raw[m]), previous - down), previous + up)
+        # The reference's own step is always allowed (it starts at the driver's acceleration
+        # when taking over and comes down to the comfort limits at the jerk limit).
+        step = float(steps[m - 1])
+        previous = min(max(float(raw[m]), previous - max(down, -step)), previous + max(up, step))
         out[m - 1] = previous
     return out
 
