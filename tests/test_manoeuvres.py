@@ -59,7 +59,7 @@ def check(r: FleetRun) -> list[str]:
         failures.append(f"true peak error {m.peak_error_mps:.3f} m/s > 0.5")
     if not m.settled_max_mps <= 0.25:
         failures.append(f"settled error {m.settled_max_mps:.3f} m/s > 0.25")
-    if not m.outside_envelope_share == 0.0:
+    if m.outside_envelope_share != 0.0:
         failures.append(
             f"{m.outside_envelope_share:.1%} outside the envelope "
             f"({m.accel_05_min_mps2:.2f} .. {m.accel_05_max_mps2:.2f} m/s²)"

@@ -9,7 +9,8 @@ import pytest
 from scipy.optimize import lsq_linear
 
 from rpic_can.config import ServiceConfig
-from rpic_can.cruise_controller import CommandLimits, PeriodInput
+from rpic_can.control import ControlStatus
+from rpic_can.cruise_controller import Capability, CommandLimits, PeriodInput, Plan
 from rpic_can.estimator import EstimatorSettings, VehicleEstimator
 from rpic_can.planner import plan_torque, solve_box_qp
 from rpic_can.powertrain_lag import LagEstimator
@@ -242,20 +243,48 @@ def test_cold_start_plans_with_a_cautious_gain() -> None:
     assert not est.converged
 
 
-def test_the_reference_waits_for_a_saturated_car_and_nothing_overshoots() -> None:
-    """A heavy van asked for 12 → 28 m/s on a hill its gate's torque cannot climb at 2 m/s²."""
+class FullThrottle:
+    """A controller that always asks for the gate's largest torque and says it wants more."""
+
+    status = ControlStatus.DESIGNED
+    horizon = 20
+
+    def observe_tick(self, *_: float) -> FaultCode | None:
+        return None
+
+    def engage(self, speed_mps: float, applied_nm: float) -> None:
+        return None
+
+    def capability(self, limits: CommandLimits) -> Capability | None:
+        return None
+
+    def control_period(self, period: PeriodInput) -> Plan | None:
+        if not period.design:
+            return None
+        return Plan(period.limits.torque_max_nm, ramp=True, saturated=1)
+
+
+def test_the_reference_governor_holds_the_reference_for_a_saturated_car() -> None:
+    """A heavy van at full torque on a hill it cannot climb at 1.8 m/s²: the reference never
+    runs ahead of the car by more than the governor's gap (plus one period of the reference)."""
     car = get_car("van-heavy-slow")
     drive = saturation_heavy(car)
     config = fleet_config(car)
-    rows = simulate(config, drive.script, drive.duration_s, seed=2)
+    rows = simulate(config, drive.script, drive.duration_s, seed=2, controller=FullThrottle())
     engaged = [r for r in rows if r.result.state is GateState.ENGAGED]
-    assert engaged, "never engaged"
-    governed = [r for r in engaged if r.result.governed]
-    assert governed, "the drive never saturated the plan: the test would show nothing"
+    assert any(r.result.governed for r in engaged), "the governor never acted"
     lead = max(r.result.reference_mps - r.true_speed_mps for r in engaged)
-    gap = config.controller.governor_gap_mps
-    assert lead <= gap + 0.3, f"the reference ran {lead:.2f} m/s ahead of the car"
-    assert max(r.true_speed_mps for r in rows) <= 28.0 + 0.3
+    step = config.reference.max_accel_mps2 * config.loop.control_period_s
+    assert lead <= config.controller.governor_gap_mps + step + 0.1, f"reference {lead:.2f} ahead"
+
+
+def test_a_saturated_heavy_car_reaches_its_set_speed_without_overshoot() -> None:
+    car = get_car("van-heavy-slow")
+    drive = saturation_heavy(car)
+    rows = simulate(fleet_config(car), drive.script, drive.duration_s, seed=2)
+    engaged = [r for r in rows if r.result.state is GateState.ENGAGED]
+    assert engaged and max(r.true_speed_mps for r in rows) <= 28.0 + 0.3
+    assert max(r.result.reference_mps - r.true_speed_mps for r in engaged) <= 0.5
 
 
 def test_an_implausible_fused_speed_latches_a_fault_and_the_request_goes_inactive() -> None:
