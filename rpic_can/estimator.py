@@ -38,7 +38,8 @@ class EstimatorSettings:
         gain_drift_per_sqrt_s: relative random walk of ``g`` (per √s).
         load_drift_mps2_per_sqrt_s: random walk of ``d`` (m/s² per √s): how fast a hill or a
             load can appear in the road load.
-        standstill_mps: below this speed ``g`` and ``d`` are held.
+        standstill_mps: below this speed ``g`` and ``d`` are held (−inf: never, for a plant
+            whose state may be negative, such as the paper's §5 plants).
         converged_rel_std: ``g`` counts as identified once its std is below this share of it.
         divergence_sigma: an innovation beyond this many standard deviations counts as an outlier.
         divergence_ticks: this many outliers in a row mean the filter has lost the car.
@@ -80,8 +81,8 @@ class EstimatorSettings:
                 f"wheel_radius_min_m: {self.wheel_radius_min_m} must be below "
                 f"wheel_radius_max_m {self.wheel_radius_max_m}"
             )
-        if not (math.isfinite(self.standstill_mps) and self.standstill_mps >= 0.0):
-            raise ValueError(f"standstill_mps: must be finite and >= 0, got {self.standstill_mps}")
+        if not (self.standstill_mps == -math.inf or 0.0 <= self.standstill_mps < math.inf):
+            raise ValueError(f"standstill_mps: must be >= 0 or -inf, got {self.standstill_mps}")
         if not (isinstance(self.divergence_ticks, int) and self.divergence_ticks >= 1):
             raise ValueError(f"divergence_ticks: must be an int >= 1, got {self.divergence_ticks}")
 

@@ -147,3 +147,18 @@ def test_forward_fit_variant_removes_most_of_the_cruise_lag() -> None:
     assert np.median([m.rms_error for m in forward]) < 0.6 * rpic
     steps = sum(m.divergence_steps for m in forward)
     assert sum(m.divergence_count for m in forward) / steps <= 0.1
+
+
+def test_the_daemons_vehicle_form_tracks_the_section_5_2_cruise() -> None:
+    """The vehicle form (the daemon's controller, one step a tick and a period) on the paper's
+    §5.2 cruise plant, with and without the attack: finite, no divergence, and a smaller rms
+    error than the paper's literal regression on the same seeds (measured 1.27 vs 3.32 and
+    1.37 vs 5.47 over 10 seeds)."""
+    for name in ("cruise", "cruise-attack"):
+        sc = get_scenario(name)
+        veh = [compute_metrics(simulate(sc, "rpic-veh", s)) for s in range(6)]
+        paper = [compute_metrics(simulate(sc, "rpic", s)) for s in range(6)]
+        assert not any(m.diverged for m in veh), name
+        veh_rms = float(np.mean([m.rms_error for m in veh]))
+        assert veh_rms < 2.0, (name, veh_rms)
+        assert veh_rms < float(np.mean([m.rms_error for m in paper])), name
