@@ -37,6 +37,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--tick", type=float, default=0.01, help="world step and frame-scheduling period, s"
     )
     p.add_argument("--truth", type=Path, default=None, help="write ground truth (CSV) here")
+    p.add_argument(
+        "--truth-every",
+        type=int,
+        default=10,
+        metavar="N",
+        help="write a truth row every N vehicle ticks (1: every tick, for acceleration and jerk)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--silence",
@@ -76,6 +83,8 @@ def run(args: argparse.Namespace) -> int:
         script = load_script(args.script) if args.script is not None else demo_script()
         attacks = tuple(parse_attack(a, start_s=0.0) for a in args.attack)
         silence = tuple(_parse_silence(text) for text in args.silence)
+        if args.truth_every < 1:
+            raise ValueError(f"--truth-every: must be at least 1, got {args.truth_every}")
     except (OSError, ValueError) as error:
         print(f"vehicle: {error}", file=sys.stderr)
         return 2
@@ -101,7 +110,15 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.truth is not None:
             with args.truth.open("w", newline="", encoding="utf-8") as out:
-                run_realtime(ecu, bus, args.duration, stop=stop, tick_s=args.tick, truth_out=out)
+                run_realtime(
+                    ecu,
+                    bus,
+                    args.duration,
+                    stop=stop,
+                    tick_s=args.tick,
+                    truth_out=out,
+                    truth_every=args.truth_every,
+                )
         else:
             run_realtime(ecu, bus, args.duration, stop=stop, tick_s=args.tick)
     finally:

@@ -25,6 +25,7 @@ from rpic_can.safety import GateState
 from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService
 from sim.ecu import DriverEvent, DriverScript, SensorAttack, VehicleEcu, run_realtime
+from sim.ride import RideMetrics, RideTrace, ride_metrics
 
 __all__ = ["DemoSummary", "demo_script", "parse_attack", "run_demo"]
 
@@ -71,6 +72,7 @@ class DemoSummary:
     jitter_p99_ms: float
     rrd_path: Path | None
     png_path: Path | None
+    ride: RideMetrics | None = None
 
     def lines(self) -> list[str]:
         trusted = ", ".join(f"{k} {v:.2f}" for k, v in self.trusted_share.items())
@@ -78,6 +80,12 @@ class DemoSummary:
             f"demo: {self.duration_s:g} s, {self.ticks} ticks, engaged {self.engaged_share:.0%}",
             f"  tracking error vs the shaped reference (engaged, {SETTLE_S:g} s after each "
             f"change excluded): rms {self.rms_error_mps:.3f} m/s, max {self.max_error_mps:.3f} m/s",
+            *(
+                ["  the ride, judged on the true speed (transitions included):"]
+                + [f"  {line}" for line in self.ride.lines()]
+                if self.ride is not None
+                else []
+            ),
             f"  share of ticks each sensor was trusted: {trusted}",
             f"  loop: {self.overruns} overruns, p99 jitter {self.jitter_p99_ms:.2f} ms",
         ]
@@ -163,6 +171,19 @@ def summarise(
     sensors = rows[0][0].sensors
     trusted = np.array([r.trusted for r, _ in rows], dtype=float)
     jitter = np.array(service.stats.jitter_s) * 1e3
+    tick_s = service.config.loop.tick_s
+    ride = ride_metrics(
+        RideTrace.from_columns(
+            tick_s=tick_s,
+            true_speed_mps=[truth for _, truth in rows],
+            reference_mps=[r.reference_mps for r, _ in rows],
+            set_speed_mps=[r.set_speed_mps for r, _ in rows],
+            engaged=engaged,
+            request_nm=[r.command.torque_nm for r, _ in rows],
+        ),
+        accel_max_mps2=service.config.reference.envelope_accel_mps2,
+        decel_max_mps2=service.config.reference.envelope_decel_mps2,
+    )
     return DemoSummary(
         duration_s=duration_s,
         ticks=len(rows),
@@ -174,6 +195,7 @@ def summarise(
         jitter_p99_ms=float(np.percentile(jitter, 99)) if jitter.size else math.nan,
         rrd_path=rrd,
         png_path=png,
+        ride=ride,
     )
 
 

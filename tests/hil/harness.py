@@ -159,7 +159,7 @@ def start_vehicle(
     truth_csv = tmp_path / "truth.csv"
     args = (
         f"--duration {duration_s} --tick 0.02 --request-timeout {5 * TICK_S} "
-        f"--script {script_path} --truth {truth_csv}"
+        f"--script {script_path} --truth {truth_csv} --truth-every 1"
     )
     vehicle = Process(
         [*SIM, "vehicle", "--channel", channel, *args.split(), *extra], tmp_path / "vehicle.log"

@@ -80,6 +80,25 @@ def tracking_errors(ticks: list[dict[str, str]], truth: list[dict[str, float]]) 
     return errors
 
 
+def ride_accel_and_jerk(truth: list[dict[str, float]]) -> tuple[list[float], list[float]]:
+    """Trailing 0.5 s mean accelerations (m/s²) and the jerk of the 0.1 s mean (m/s³) of the
+    true speed, on the vehicle's own simulated clock (its ``time_s``)."""
+    dt = truth[1]["time_s"] - truth[0]["time_s"]
+    v = [r["speed_mps"] for r in truth]
+    n05, n01 = round(0.5 / dt), round(0.1 / dt)
+    accel_05 = [(v[k] - v[k - n05]) / (n05 * dt) for k in range(n05, len(v))]
+    accel_01 = [(v[k] - v[k - n01]) / (n01 * dt) for k in range(n01, len(v))]
+    jerk = [(b - a) / dt for a, b in itertools.pairwise(accel_01)]
+    return accel_05, jerk
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The q-th percentile of |values| (linear interpolation)."""
+    import numpy as np
+
+    return float(np.percentile(np.abs(values), q))
+
+
 @pytest.mark.vcan
 def test_cruise_on_a_real_bus_with_separate_processes(
     tmp_path: Path, channel: str, candump_recorder: Callable[[], object]
@@ -162,4 +181,15 @@ def test_cruise_on_a_real_bus_with_separate_processes(
     print(f"cruise: tracking over {len(e)} settled ticks: max {worst:.2f}, rms {rms:.3f} m/s")
     assert len(e) > 25 / TICK_S
     assert worst < TRACK_MAX_MPS and rms < TRACK_RMS_MPS
+
+    # The ride the occupants feel, from the car's own truth at every vehicle tick: ISO 15622's
+    # envelope (+2.0 / -3.5 m/s² as 0.5 s means, 0.1 m/s² tolerance) and comfort jerk (p99).
+    ride = [r for r in truth if engaged_at <= r["monotonic_s"] <= drive_end]
+    accel_05, jerk = ride_accel_and_jerk(ride)
+    print(
+        f"cruise: 0.5 s accel {min(accel_05):+.2f} .. {max(accel_05):+.2f} m/s², "
+        f"p99 jerk {percentile(jerk, 99):.2f} m/s³"
+    )
+    assert min(accel_05) >= -3.6 and max(accel_05) <= 2.1
+    assert percentile(jerk, 99) <= 4.5
     assert all(r["request_applied"] == 1.0 for r in truth if 8.0 <= r["time_s"] <= 44.0)
