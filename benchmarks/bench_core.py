@@ -4,7 +4,11 @@ Prints, for this machine:
 - ``fuse`` µs per call at N = 5, 8, 12, 16 and the ratio against a plain Python loop over
   the same candidate subsets (target: ≥ 20× at N = 12);
 - ``ParameterInvariantController.step`` µs per call at window 20 / horizon 10;
-- fusion + α design + control at N = 5 as a share of a 10 ms tick (target: p99 < 2.5 %).
+- fusion + α design + control at N = 5 as a share of a 10 ms tick (target: p99 < 2.5 %);
+- the daemon's whole decision per tick, ``CruiseControl.tick`` with the default vehicle-form
+  controller (fusion, Kalman filter, lag identification, α design, reference, bounded plan,
+  gate), on closed-loop fleet drives: p50/p99 per tick and per planning tick, as a share of a
+  10 ms tick (target: p99 <= 2 %, plan included).
 
 Ratios are measured in one run, interleaved, so machine noise affects both sides alike.
 Run: ``.venv/bin/python benchmarks/bench_core.py``.
@@ -16,6 +20,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -112,11 +117,59 @@ def bench_tick() -> None:
     )
 
 
+def bench_cruise_tick() -> None:
+    """``CruiseControl.tick`` alone, on the fleet drive of a light and a heavy, slow car."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from rpic_can.codec import Codec
+    from rpic_can.cruise import CruiseControl, validity_config
+    from rpic_can.validity import Receiver
+    from sim.ecu import VehicleEcu
+    from sim.fleet import fleet_config, fleet_drive, get_car
+
+    every, planning = [], []
+    for name in ("nominal", "van-heavy-slow"):
+        car = get_car(name)
+        config, drive = fleet_config(car), fleet_drive(car)
+        codec = Codec()
+        ecu = VehicleEcu(drive.script, codec=codec, seed=1)
+        receiver = Receiver(codec, validity_config(config))
+        cruise = CruiseControl(config)
+        cruise.warm_up()
+        request_id = codec.spec("TORQUE_REQUEST").frame_id
+        tick_s = config.loop.tick_s
+        for k in range(round(drive.duration_s / tick_s)):
+            now = k * tick_s
+            for msg in ecu.frames_due():
+                receiver.feed(msg.arbitration_id, bytes(msg.data), now)
+            snapshot = receiver.evaluate(now)
+            start = time.perf_counter()
+            result = cruise.tick(snapshot)
+            elapsed = time.perf_counter() - start
+            every.append(elapsed)
+            if result.designed:
+                planning.append(elapsed)
+            signals = {
+                "TORQUE_REQUEST": result.command.torque_nm,
+                "REQUEST_ACTIVE": int(result.command.active),
+            }
+            ecu.on_frame(request_id, codec.encode("TORQUE_REQUEST", signals, k % 16), now)
+            ecu.advance(tick_s)
+    d, p = np.array(every) * 1e6, np.array(planning) * 1e6
+    p50, p99 = np.percentile(d, [50, 99])
+    q50, q99 = np.percentile(p, [50, 99])
+    print(
+        f"CruiseControl.tick (vehicle form), {d.size} ticks: p50 {p50:.1f} µs, p99 {p99:.1f} µs, "
+        f"max {d.max():.0f} µs -> p99 is {p99 / 100:.2f} % of a 10 ms tick (target <= 2 %)"
+    )
+    print(f"  planning ticks only ({p.size}): p50 {q50:.1f} µs, p99 {q99:.1f} µs")
+
+
 def main() -> int:
     print(f"python {sys.version.split()[0]}, numpy {np.__version__}")
     bench_fusion()
     bench_step()
     bench_tick()
+    bench_cruise_tick()
     return 0
 
 

@@ -5,9 +5,11 @@ a 3 % hill, +500 kg, 15 -> 11 m/s) in simulated time with :func:`sim.closed_loop
 the daemon's own CruiseControl, ideal timing — for every seed, with no attack and with the FL
 wheel biased by +2 m/s, in two configurations: the HIL one (20 Hz ticks, 0.1 s control) and
 the production default (100 Hz, 0.1 s). Per run: the largest and the rms |true speed − shaped
-reference| on engaged ticks at least 3 s after an engagement or a set-speed change. Prints the
-median and worst of each over the runs, and the runs beyond 0.6 m/s with the time of their worst
-error. Usage: ``python benchmarks/bench_tracking.py [--seeds N]``.
+reference| on engaged ticks at least 3 s after an engagement or a set-speed change, the true peak
+over all engaged ticks (transitions included), the 0.5 s mean acceleration range and the p99
+jerk (sim/ride.py). Prints the median and worst of each over the runs, and the runs beyond
+0.6 m/s with the time of their worst error. Usage: ``python benchmarks/bench_tracking.py
+[--seeds N]``.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ from rpic_can.config import ServiceConfig, parse_config  # noqa: E402
 from rpic_can.safety import GateState  # noqa: E402
 from sim.closed_loop import SimulatedTick, simulate  # noqa: E402
 from sim.ecu import SensorAttack, script_from_dict  # noqa: E402
+from sim.fleet_runs import ride_trace  # noqa: E402
+from sim.ride import ride_metrics  # noqa: E402
 
 
 def settled_errors(rows: list[SimulatedTick]) -> tuple[np.ndarray, np.ndarray]:
@@ -60,7 +64,7 @@ def main() -> int:
     cases = {"no attack": (), "FL bias +2 m/s": (SensorAttack("FL", "bias", 2.0, 0.0),)}
     for name, config in configs.items():
         started = time.perf_counter()
-        worst, rms, beyond = [], [], []
+        worst, rms, beyond, peak, accel_hi, accel_lo, jerk = [], [], [], [], [], [], []
         for label, attacks in cases.items():
             for seed in range(args.seeds):
                 rows = simulate(config, script, CRUISE_S, attacks=attacks, seed=seed)
@@ -68,12 +72,25 @@ def main() -> int:
                 i = int(np.argmax(np.abs(e)))
                 worst.append(abs(e[i]))
                 rms.append(float(np.sqrt(np.mean(e**2))))
+                ride = ride_metrics(ride_trace(rows, config.loop.tick_s))
+                peak.append(ride.peak_error_mps)
+                accel_hi.append(ride.accel_05_max_mps2)
+                accel_lo.append(ride.accel_05_min_mps2)
+                jerk.append(ride.jerk_p99_mps3)
                 if abs(e[i]) > 0.6:
                     beyond.append(f"seed {seed} {label}: {abs(e[i]):.2f} m/s at {t[i]:.1f} s")
         w, r = np.array(worst), np.array(rms)
         print(f"{name}: {w.size} runs in {time.perf_counter() - started:.0f} s")
         print(f"  largest |v - r| per run: median {np.median(w):.2f}, worst {w.max():.2f} m/s")
         print(f"  rms per run:             median {np.median(r):.3f}, worst {r.max():.3f} m/s")
+        print(
+            f"  true peak per run (transitions included): median {np.median(peak):.2f}, "
+            f"worst {max(peak):.2f} m/s"
+        )
+        print(
+            f"  0.5 s mean accel: {min(accel_lo):+.2f} .. {max(accel_hi):+.2f} m/s²; "
+            f"p99 jerk median {np.median(jerk):.2f}, worst {max(jerk):.2f} m/s³"
+        )
         print(f"  runs beyond 0.6 m/s: {len(beyond)}")
         for line in beyond:
             print(f"    {line}")
