@@ -6,8 +6,9 @@ Whatever the car, its speed integrates the wheel torque against the road load::
 
 with ``T`` the applied wheel torque the powertrain reports (N·m), ``g = 1/(m r_w)`` the unknown
 torque-to-acceleration gain (1/(kg·m): slow, bounded by physics) and ``d`` the unknown road load
-per unit mass (m/s²: rolling, drag, grade; fast). A Kalman filter on ``[v, g, d]`` at the tick
-rate, fed the fused speed and the applied torque, estimates all three. ``g`` and ``d`` follow
+per unit mass (m/s²: rolling, drag, grade; fast). A Kalman filter on ``[v, g, d, ḋ]`` at the
+tick rate, fed the fused speed and the applied torque, estimates them (``ḋ``, the road load's
+rate, follows a grade that changes over a vertical curve without lag). ``g`` and ``d`` follow
 random walks of very different sizes, so a hill or a load change goes into ``d`` (a disturbance
 observer) and ``g`` only moves where torque varies against the road load's drift — excitation is
 implicit. The pole is fixed at 1: drag's own time constant (≈ 130 s) is absorbed by ``d``.
@@ -16,13 +17,16 @@ implicit. The pole is fixed at 1: drag's own time constant (≈ 130 s) is absorb
 so that it can always learn again. Below ``standstill_mps`` the model does not hold (brakes and
 resistance only hold the car), so ``g`` and ``d`` are not updated there.
 
-Pure and clock-free; plain floats (a 3×3 filter costs less in scalars than in numpy calls).
+Pure and clock-free; a 4×4 filter in numpy.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
 
 __all__ = ["EstimatorSettings", "VehicleEstimate", "VehicleEstimator"]
 
@@ -38,6 +42,10 @@ class EstimatorSettings:
         gain_drift_per_sqrt_s: relative random walk of ``g`` (per √s).
         load_drift_mps2_per_sqrt_s: random walk of ``d`` (m/s² per √s): how fast a hill or a
             load can appear in the road load.
+        load_rate_drift_mps3_per_sqrt_s: random walk of the road load's rate ``ḋ`` (m/s³ per
+            √s): a grade that changes over a vertical curve is a ramp of ``d``, followed
+            without lag and extrapolated over the plan.
+        load_rate_var0: initial variance of ``ḋ``, (m/s³)².
         standstill_mps: below this speed ``g`` and ``d`` are held (−inf: never, for a plant
             whose state may be negative, such as the paper's §5 plants).
         converged_rel_std: ``g`` counts as identified once its std is below this share of it.
@@ -52,6 +60,8 @@ class EstimatorSettings:
     speed_noise_mps2_per_s: float = 1e-4
     gain_drift_per_sqrt_s: float = 0.03
     load_drift_mps2_per_sqrt_s: float = 0.3
+    load_rate_drift_mps3_per_sqrt_s: float = 0.1
+    load_rate_var0: float = 0.01
     standstill_mps: float = 0.5
     converged_rel_std: float = 0.15
     divergence_sigma: float = 12.0
@@ -66,6 +76,8 @@ class EstimatorSettings:
             "speed_noise_mps2_per_s",
             "gain_drift_per_sqrt_s",
             "load_drift_mps2_per_sqrt_s",
+            "load_rate_drift_mps3_per_sqrt_s",
+            "load_rate_var0",
             "converged_rel_std",
             "divergence_sigma",
         ):
@@ -107,6 +119,7 @@ class VehicleEstimate:
         load_mps2: road load per unit mass ``d``, m/s² (positive: slows the car).
         speed_var, gain_var, load_var: their variances.
         converged: the gain's relative std is below ``converged_rel_std``.
+        load_rate_mps3: the road load's rate of change ``ḋ``, m/s³.
     """
 
     speed_mps: float
@@ -116,6 +129,7 @@ class VehicleEstimate:
     gain_var: float
     load_var: float
     converged: bool
+    load_rate_mps3: float = 0.0
 
     @property
     def gain_rel_std(self) -> float:
@@ -124,7 +138,7 @@ class VehicleEstimate:
 
 
 class VehicleEstimator:
-    """Kalman filter on ``[v, g, d]``; see the module docstring.
+    """Kalman filter on ``[v, g, d, ḋ]``; see the module docstring.
 
     Args:
         settings: bounds and noise levels.
@@ -141,18 +155,21 @@ class VehicleEstimator:
         self._g0 = math.sqrt(s.gain_min * s.gain_max)
         self._pgg0 = (0.5 * (s.gain_max - s.gain_min)) ** 2
         self._pgg_max = self._pgg0
+        self._f = np.eye(4)
+        self._f[2, 3] = self.tick_s
+        self._q = np.zeros(4)
+        self._x: npt.NDArray[np.float64] = np.zeros(4)
+        self._p: npt.NDArray[np.float64] = np.eye(4)
+        self._started = False
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self, keep_gain: bool = False) -> None:
         """Forget the speed and the road load (and the gain unless ``keep_gain``)."""
-        if not keep_gain or not getattr(self, "_started", False):
-            self._g = self._g0
-            self._pgg = self._pgg0
-        self._v = math.nan
-        self._d = 0.0
-        self._pvv = self._pvg = self._pvd = self._pgd = 0.0
-        self._pdd = 1.0
+        started = self._started
+        g, pgg = (self._x[1], self._p[1, 1]) if keep_gain and started else (self._g0, self._pgg0)
+        self._x = np.array([math.nan, g, 0.0, 0.0])
+        self._p = np.diag([0.0, pgg, 1.0, self.settings.load_rate_var0])
         self._started = False
         self._outliers = 0
         self.diverged = False
@@ -164,15 +181,18 @@ class VehicleEstimator:
 
     def estimate(self) -> VehicleEstimate:
         """The current belief (speed NaN before the first measurement)."""
+        x, p = self._x, self._p
+        g, pgg = float(x[1]), float(p[1, 1])
         return VehicleEstimate(
-            speed_mps=self._v,
-            gain=self._g,
-            load_mps2=self._d,
-            speed_var=self._pvv,
-            gain_var=self._pgg,
-            load_var=self._pdd,
+            speed_mps=float(x[0]),
+            gain=g,
+            load_mps2=float(x[2]),
+            speed_var=float(p[0, 0]),
+            gain_var=pgg,
+            load_var=float(p[2, 2]),
             converged=self._started
-            and math.sqrt(self._pgg) < self.settings.converged_rel_std * self._g,
+            and math.sqrt(pgg) < self.settings.converged_rel_std * g,
+            load_rate_mps3=float(x[3]),
         )
 
     # ------------------------------------------------------------------ one tick
@@ -191,14 +211,13 @@ class VehicleEstimator:
             :attr:`diverged` is set until the next :meth:`reset`.
         """
         if not math.isfinite(applied_nm):
-            keep = self._started
-            self.reset(keep_gain=keep)
+            self.reset(keep_gain=self._started)
             return True
         measured = math.isfinite(speed_mps) and math.isfinite(speed_var) and speed_var > 0.0
         if not self._started:
             if measured:
-                self._v = float(speed_mps)
-                self._pvv = float(speed_var)
+                self._x[0] = float(speed_mps)
+                self._p[0, 0] = float(speed_var)
                 self._started = True
             return True
         self._predict(float(applied_nm))
@@ -209,40 +228,32 @@ class VehicleEstimator:
         return True
 
     def _predict(self, torque_nm: float) -> None:
-        s, dt = self.settings, self.tick_s
-        moving = self._v > s.standstill_mps
-        a = dt * torque_nm if moving else 0.0  # ∂v'/∂g
-        b = -dt if moving else 0.0  # ∂v'/∂d
+        s, dt, x = self.settings, self.tick_s, self._x
+        moving = x[0] > s.standstill_mps
+        f, q = self._f, self._q
         if moving:
-            self._v += dt * (self._g * torque_nm - self._d)
+            x[0] += dt * (x[1] * torque_nm - x[2])
+            x[2] += dt * x[3]
+            f[0, 1], f[0, 2], f[2, 3] = dt * torque_nm, -dt, dt
+            q[0] = s.speed_noise_mps2_per_s * dt
+            q[1] = (s.gain_drift_per_sqrt_s * x[1]) ** 2 * dt
+            q[2] = s.load_drift_mps2_per_sqrt_s**2 * dt
+            q[3] = s.load_rate_drift_mps3_per_sqrt_s**2 * dt
+            p = f @ self._p @ f.T
+            p[np.diag_indices(4)] += q
+            p[1, 1] = min(p[1, 1], self._pgg_max)
+            self._p = p
         else:
-            # Standing or creeping: the car moves with the torque but does not roll back.
-            self._v = max(0.0, self._v + dt * (self._g * torque_nm - self._d))
-        pvv, pvg, pvd, pgg, pgd, pdd = (
-            self._pvv,
-            self._pvg,
-            self._pvd,
-            self._pgg,
-            self._pgd,
-            self._pdd,
-        )
-        fvv = pvv + a * pvg + b * pvd
-        fvg = pvg + a * pgg + b * pgd
-        fvd = pvd + a * pgd + b * pdd
-        self._pvv = fvv + a * fvg + b * fvd + s.speed_noise_mps2_per_s * dt
-        self._pvg = fvg
-        self._pvd = fvd
-        if moving:
-            self._pgg = min(pgg + (s.gain_drift_per_sqrt_s * self._g) ** 2 * dt, self._pgg_max)
-            self._pdd = pdd + s.load_drift_mps2_per_sqrt_s**2 * dt
-        else:  # hold g and d (and keep their uncertainty) while the model does not apply
-            self._pvg = self._pvd = 0.0
+            # Standing or creeping: the car moves with the torque but does not roll back; g and
+            # d (and their uncertainty) are held while the model does not apply.
+            x[0] = max(0.0, x[0] + dt * (x[1] * torque_nm - x[2]))
+            self._p[0, 1:] = self._p[1:, 0] = 0.0
+            self._p[0, 0] += s.speed_noise_mps2_per_s * dt
 
     def _update(self, z: float, r: float) -> bool:
-        s = self.settings
-        innovation = z - self._v
-        pvv, pvg, pvd = self._pvv, self._pvg, self._pvd
-        total = pvv + r
+        s, x, p = self.settings, self._x, self._p
+        innovation = z - x[0]
+        total = float(p[0, 0]) + r
         if not (math.isfinite(innovation) and math.isfinite(total) and total > 0.0):
             return False
         if innovation * innovation > s.divergence_sigma**2 * total:
@@ -251,19 +262,14 @@ class VehicleEstimator:
                 return False
         else:
             self._outliers = 0
-        kv, kg, kd = pvv / total, pvg / total, pvd / total
-        self._v += kv * innovation
-        self._g += kg * innovation
-        self._d += kd * innovation
-        self._pvv -= kv * pvv
-        self._pvg -= kv * pvg
-        self._pvd -= kv * pvd
-        self._pgg -= kg * pvg
-        self._pgd -= kg * pvd
-        self._pdd -= kd * pvd
+        column = p[:, 0].copy()
+        gain = column / total
+        x += gain * innovation
+        p -= np.outer(gain, column)
         # Project the gain onto its physical range; keep the covariance positive.
-        self._g = min(max(self._g, s.gain_min), s.gain_max)
-        self._pgg = max(self._pgg, (1e-4 * self._g) ** 2)
-        self._pvv = max(self._pvv, 1e-12)
-        self._pdd = max(self._pdd, 1e-12)
-        return math.isfinite(self._v) and math.isfinite(self._d) and math.isfinite(self._g)
+        x[1] = min(max(x[1], s.gain_min), s.gain_max)
+        p[1, 1] = max(p[1, 1], (1e-4 * x[1]) ** 2)
+        p[0, 0] = max(p[0, 0], 1e-12)
+        p[2, 2] = max(p[2, 2], 1e-12)
+        p[3, 3] = max(p[3, 3], 1e-12)
+        return bool(np.isfinite(x).all())

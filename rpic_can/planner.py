@@ -177,6 +177,7 @@ def plan_torque(
     rate_limit_nm_per_s: float,
     smoothness_s2: float,
     warm_start_nm: FloatArray | None = None,
+    load_rate_mps3: float = 0.0,
 ) -> TorquePlan:
     """Plan the request targets for the coming periods; see the module docstring.
 
@@ -193,6 +194,7 @@ def plan_torque(
         torque_min_nm, torque_max_nm, rate_limit_nm_per_s: the gate's limits.
         smoothness_s2: ``w``, weight of request steps in acceleration units, s².
         warm_start_nm: a previous plan to start the solver from (same length).
+        load_rate_mps3: the road load's rate of change; the plan extrapolates the load with it.
     """
     s = np.asarray(desired_mps, dtype=np.float64)
     n = s.size
@@ -239,8 +241,9 @@ def plan_torque(
     torque_free, torque_unit = torques[0], torques[1]
     speed_free = np.empty(ticks + 1)
     speed_free[0] = speed_mps
+    load = load_mps2 + load_rate_mps3 * dt * (np.arange(ticks) + 0.5)
     speed_free[1:] = speed_mps + dt * np.cumsum(
-        gain * 0.5 * (torque_free[:-1] + torque_free[1:]) - load_mps2
+        gain * 0.5 * (torque_free[:-1] + torque_free[1:]) - load
     )
     speed_unit = np.empty(ticks + 1)
     speed_unit[0] = 0.0

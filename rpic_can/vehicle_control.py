@@ -231,6 +231,7 @@ class VehicleCruiseController:
                 speed_mps=est.speed_mps,
                 gain=gain,
                 load_mps2=load,
+                load_rate_mps3=est.load_rate_mps3 if math.isfinite(est.load_rate_mps3) else 0.0,
                 applied_nm=applied,
                 lag_gain_per_tick=lag.gain_per_tick,
                 dead_ticks=lag.dead_ticks,
