@@ -128,6 +128,15 @@ class LagEstimator:
         items.reverse()
         return items
 
+    def confidence(self, settle_ticks: int = 100) -> float:
+        """How far the estimate can be trusted, 0..1: the share of the winning estimate's weight
+        that comes from data rather than the prior, times the share of ``settle_ticks`` observed
+        (a dead time and a lag only show once the response to a move has had time to come)."""
+        gains = self._sxy / self._sxx
+        best = int(np.argmin(self._syy - self._sxy * gains))
+        weight = max(0.0, 1.0 - self.prior_weight / float(self._sxx[best]))
+        return weight * min(1.0, self.samples / max(1, settle_ticks))
+
     def estimate(self) -> LagEstimate:
         """The dead time with the smallest residual and its ``γ`` (clipped to [γ_min, 1])."""
         gains = self._sxy / self._sxx

@@ -55,6 +55,8 @@ class VehicleControlSettings:
         max_speed_mps: a fused speed above this (or below −1 m/s) is implausible.
         max_abs_torque_nm: an applied torque beyond ± this is implausible.
         capability_margin: share of the identified capability the reference may ask for.
+        unidentified_smoothness_factor: the smoothness weight's multiplier while the
+            powertrain's lag is not identified (≥ 1).
         estimator: the vehicle estimator's bounds and noise levels.
     """
 
@@ -66,6 +68,7 @@ class VehicleControlSettings:
     max_speed_mps: float = 90.0
     max_abs_torque_nm: float = 20_000.0
     capability_margin: float = 0.8
+    unidentified_smoothness_factor: float = 10.0
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
 
     def __post_init__(self) -> None:
@@ -77,6 +80,14 @@ class VehicleControlSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name}: must be finite and >= 0, got {value}")
+        if not (
+            math.isfinite(self.unidentified_smoothness_factor)
+            and self.unidentified_smoothness_factor >= 1.0
+        ):
+            raise ValueError(
+                "unidentified_smoothness_factor: must be finite and >= 1, got "
+                f"{self.unidentified_smoothness_factor}"
+            )
         if not 0.0 < self.capability_margin <= 1.0:
             raise ValueError(f"capability_margin: must be in (0, 1], got {self.capability_margin}")
 
@@ -164,6 +175,14 @@ class VehicleCruiseController:
             return FaultCode.ESTIMATOR_DIVERGED
         return None
 
+    def _smoothness(self) -> float:
+        """The request-step weight: up to ``unidentified_smoothness_factor`` times larger while
+        the powertrain's response is not yet identified (right after the first engagement, the
+        requests have not moved yet), so that the first plans are gentle on any powertrain."""
+        unknown = 1.0 - self.lag.confidence(settle_ticks=round(1.0 / self.tick_s))
+        factor = 1.0 + (self.settings.unidentified_smoothness_factor - 1.0) * unknown
+        return self.settings.smoothness_s2 * factor
+
     def engage(self, speed_mps: float, applied_nm: float) -> None:
         self.last_plan = None
 
@@ -243,7 +262,7 @@ class VehicleCruiseController:
                 torque_min_nm=period.limits.torque_min_nm,
                 torque_max_nm=period.limits.torque_max_nm,
                 rate_limit_nm_per_s=period.limits.rate_limit_nm_per_s,
-                smoothness_s2=self.settings.smoothness_s2,
+                smoothness_s2=self._smoothness(),
                 warm_start_nm=warm if warm is not None and warm.size == desired.size else None,
             )
         except (ValueError, np.linalg.LinAlgError):
