@@ -5,16 +5,21 @@ validity layer and
 
 1. whitens the valid speed readings (GNSS noise from its frame's accuracy) and fuses them
    (Proposition 1), dropping sensors that are missing or invalid this tick;
-2. accumulates the fused estimate, its variance and the applied torque over the control
-   period; at each control-period boundary (default 0.1 s) it averages them and
-   * while not engaged, lets the controller *observe* the driver's driving (so that on
-     engagement its window is already full and excited, DESIGN.md §2b);
-   * while engaged, designs α (Proposition 3) from the averaged information, shapes the
-     set speed into a reference plan, and steps the controller (Proposition 2) with the
-     torque the powertrain actually applied;
-3. passes the held request through the command gate (limits, rate limit, state machine).
+2. hands the controller the tick's data (fused speed and variance, applied torque, the request
+   sent on the previous tick) — the vehicle form runs its Kalman filter and lag identification
+   on them — and accumulates the fused estimate and its variance over the control period;
+3. at each control-period boundary (default 0.1 s), while engaged, designs α (Proposition 3)
+   from the period's information, shapes the set speed into a reference plan within what the
+   controller says the car can deliver, and asks the controller for the period's request; the
+   request then ramps to it over the period's ticks (or steps, for controllers that say so),
+   and the reference governor holds the reference when the controller is saturated with the
+   car behind; while not engaged the controller observes the driver's driving;
+4. passes the request through the command gate (limits, rate limit, state machine); a fault
+   the controller reports (an implausible input, a lost estimator) latches the gate.
 
-The service, the demo, the replay tool and the tests all drive this same class.
+The controller is any :class:`~rpic_can.cruise_controller.CruiseController`; by default the one
+``controller.form`` names (:func:`make_controller`). The service, the demo, the replay tool, the
+simulator and the tests all drive this same class.
 """
 
 from __future__ import annotations
