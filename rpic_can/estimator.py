@@ -155,9 +155,6 @@ class VehicleEstimator:
         self._g0 = math.sqrt(s.gain_min * s.gain_max)
         self._pgg0 = (0.5 * (s.gain_max - s.gain_min)) ** 2
         self._pgg_max = self._pgg0
-        self._f = np.eye(4)
-        self._f[2, 3] = self.tick_s
-        self._q = np.zeros(4)
         self._x: npt.NDArray[np.float64] = np.zeros(4)
         self._p: npt.NDArray[np.float64] = np.eye(4)
         self._started = False
@@ -190,8 +187,7 @@ class VehicleEstimator:
             speed_var=float(p[0, 0]),
             gain_var=pgg,
             load_var=float(p[2, 2]),
-            converged=self._started
-            and math.sqrt(pgg) < self.settings.converged_rel_std * g,
+            converged=self._started and math.sqrt(pgg) < self.settings.converged_rel_std * g,
             load_rate_mps3=float(x[3]),
         )
 
@@ -228,32 +224,57 @@ class VehicleEstimator:
         return True
 
     def _predict(self, torque_nm: float) -> None:
-        s, dt, x = self.settings, self.tick_s, self._x
-        moving = x[0] > s.standstill_mps
-        f, q = self._f, self._q
-        if moving:
-            x[0] += dt * (x[1] * torque_nm - x[2])
-            x[2] += dt * x[3]
-            f[0, 1], f[0, 2], f[2, 3] = dt * torque_nm, -dt, dt
-            q[0] = s.speed_noise_mps2_per_s * dt
-            q[1] = (s.gain_drift_per_sqrt_s * x[1]) ** 2 * dt
-            q[2] = s.load_drift_mps2_per_sqrt_s**2 * dt
-            q[3] = s.load_rate_drift_mps3_per_sqrt_s**2 * dt
-            p = f @ self._p @ f.T
-            p[np.diag_indices(4)] += q
-            p[1, 1] = min(p[1, 1], self._pgg_max)
-            self._p = p
-        else:
+        s, dt, x, p = self.settings, self.tick_s, self._x, self._p
+        if not x[0] > s.standstill_mps:
             # Standing or creeping: the car moves with the torque but does not roll back; g and
             # d (and their uncertainty) are held while the model does not apply.
             x[0] = max(0.0, x[0] + dt * (x[1] * torque_nm - x[2]))
-            self._p[0, 1:] = self._p[1:, 0] = 0.0
-            self._p[0, 0] += s.speed_noise_mps2_per_s * dt
+            p[0, 1:] = p[1:, 0] = 0.0
+            p[0, 0] += s.speed_noise_mps2_per_s * dt
+            return
+        v, g, d, rate = float(x[0]), float(x[1]), float(x[2]), float(x[3])
+        x[0] = v + dt * (g * torque_nm - d)
+        x[2] = d + dt * rate
+        # P ← F P Fᵀ + Q with F = I + a e₀e₁ᵀ − dt e₀e₂ᵀ + dt e₂e₃ᵀ, a = dt·T; in scalars
+        # (a 4×4 product in numpy costs more in call overhead than in arithmetic).
+        a = dt * torque_nm
+        (p00, p01, p02, p03), (_, p11, p12, p13), (_, _, p22, p23), (_, _, _, p33) = p.tolist()
+        # Rows after F (row 0 += a·row 1 − dt·row 2; row 2 += dt·row 3).
+        r0 = (
+            p00 + a * p01 - dt * p02,
+            p01 + a * p11 - dt * p12,
+            p02 + a * p12 - dt * p22,
+            p03 + a * p13 - dt * p23,
+        )
+        r2 = (p02 + dt * p03, p12 + dt * p13, p22 + dt * p23, p23 + dt * p33)
+        # Columns after Fᵀ (column 0 += a·column 1 − dt·column 2; column 2 += dt·column 3).
+        n00 = r0[0] + a * r0[1] - dt * r0[2]
+        n01 = r0[1]
+        n02 = r0[2] + dt * r0[3]
+        n03 = r0[3]
+        n11 = p11
+        n12 = p12 + dt * p13
+        n13 = p13
+        n22 = r2[2] + dt * r2[3]
+        n23 = r2[3]
+        n33 = p33
+        n00 += s.speed_noise_mps2_per_s * dt
+        n11 = min(n11 + (s.gain_drift_per_sqrt_s * g) ** 2 * dt, self._pgg_max)
+        n22 += s.load_drift_mps2_per_sqrt_s**2 * dt
+        n33 += s.load_rate_drift_mps3_per_sqrt_s**2 * dt
+        p[:] = (
+            (n00, n01, n02, n03),
+            (n01, n11, n12, n13),
+            (n02, n12, n22, n23),
+            (n03, n13, n23, n33),
+        )
 
     def _update(self, z: float, r: float) -> bool:
         s, x, p = self.settings, self._x, self._p
-        innovation = z - x[0]
-        total = float(p[0, 0]) + r
+        innovation = z - float(x[0])
+        rows = p.tolist()
+        column = [rows[0][0], rows[1][0], rows[2][0], rows[3][0]]
+        total = column[0] + r
         if not (math.isfinite(innovation) and math.isfinite(total) and total > 0.0):
             return False
         if innovation * innovation > s.divergence_sigma**2 * total:
@@ -262,14 +283,14 @@ class VehicleEstimator:
                 return False
         else:
             self._outliers = 0
-        column = p[:, 0].copy()
-        gain = column / total
-        x += gain * innovation
-        p -= np.outer(gain, column)
+        gain = [c / total for c in column]
+        state = [float(v) + k * innovation for v, k in zip(x.tolist(), gain, strict=True)]
+        cov = [[rows[i][j] - gain[i] * column[j] for j in range(4)] for i in range(4)]
         # Project the gain onto its physical range; keep the covariance positive.
-        x[1] = min(max(x[1], s.gain_min), s.gain_max)
-        p[1, 1] = max(p[1, 1], (1e-4 * x[1]) ** 2)
-        p[0, 0] = max(p[0, 0], 1e-12)
-        p[2, 2] = max(p[2, 2], 1e-12)
-        p[3, 3] = max(p[3, 3], 1e-12)
-        return bool(np.isfinite(x).all())
+        state[1] = min(max(state[1], s.gain_min), s.gain_max)
+        cov[1][1] = max(cov[1][1], (1e-4 * state[1]) ** 2)
+        for i in (0, 2, 3):
+            cov[i][i] = max(cov[i][i], 1e-12)
+        x[:] = state
+        p[:] = cov
+        return all(math.isfinite(v) for v in state)

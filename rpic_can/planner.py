@@ -66,6 +66,7 @@ def solve_box_qp(
     hi: FloatArray,
     x0: FloatArray | None = None,
     max_iter: int = 30,
+    inverse: FloatArray | None = None,
 ) -> BoxQpResult:
     """Box-constrained convex QP by projected Newton with an active set (``h`` positive definite).
 
@@ -73,11 +74,12 @@ def solve_box_qp(
     iteration fixes the variables that sit on a bound with the gradient pushing outward, solves
     the Newton system on the rest, and takes the projected step (halved until the objective does
     not rise). Stops when ``x`` no longer moves; ``converged`` then reports the KKT conditions.
+    ``inverse``: ``h⁻¹``, when the caller has it (the unconstrained minimiser is then a product).
     """
     if np.any(lo > hi):
         raise ValueError("lo, hi: every lower bound must be <= its upper bound")
     scale = max(float(np.abs(np.diag(h)).max()), 1e-300)
-    x = _solve_spd(h, -f)
+    x = -(inverse @ f) if inverse is not None else _solve_spd(h, -f)
     if x is not None and bool(np.all(x >= lo)) and bool(np.all(x <= hi)):
         return BoxQpResult(x, 1, True, h @ x + f)
     start = x if x0 is None or x is None else x0
@@ -149,14 +151,45 @@ class TorquePlan:
     converged: bool
 
 
-@lru_cache(maxsize=16)
-def _shift_index(periods: int, ticks_per_period: int) -> tuple[FloatArray, npt.NDArray[np.intp]]:
-    """The difference matrix D (ΔR = D R − R₋₁ e₀) and the tick index of A's Toeplitz entries."""
-    d = np.eye(periods) - np.eye(periods, k=-1)
+@dataclass(frozen=True, eq=False)
+class _UnitModel:
+    """What a plan needs that depends only on the powertrain, the grid and the weight."""
+
+    decay: FloatArray  # (1 − γ)^t, t = 1..N·P
+    a_unit: FloatArray  # speed at period ends per unit request step, divided by g
+    a_x: FloatArray  # a_unit @ D: the same per unit of g·R
+    diff: FloatArray  # D (ΔR = D R − R₋₁ e₀)
+    steps: FloatArray  # 1..N
+    h: FloatArray  # a_xᵀ a_x + w DᵀD
+    inverse: FloatArray  # h⁻¹ (20×20: a product costs less than a triangular solve's overhead)
+
+
+@lru_cache(maxsize=64)
+def _unit_model(gamma: float, delay: int, periods: int, p: int, dt: float, w: float) -> _UnitModel:
+    ticks = periods * p
+    u_unit = np.zeros(ticks)
+    if ticks > delay:
+        u_unit[delay:] = np.minimum((np.arange(ticks - delay) + 1.0) / p, 1.0)
+    torque = np.zeros(ticks + 1)
+    torque[1:] = lfilter([gamma], [1.0, gamma - 1.0], u_unit)
+    speed = np.zeros(ticks + 1)
+    speed[1:] = dt * np.cumsum(0.5 * (torque[:-1] + torque[1:]))
+    diff = np.eye(periods) - np.eye(periods, k=-1)
     m = np.arange(1, periods + 1)[:, None]
     j = np.arange(periods)[None, :]
-    index = np.clip((m - j) * ticks_per_period, 0, None).astype(np.intp)
-    return d, index
+    index = np.clip((m - j) * p, 0, None).astype(np.intp)
+    a_unit = speed[index]
+    a_x = a_unit @ diff
+    h = a_x.T @ a_x + w * (diff.T @ diff)
+    return _UnitModel(
+        decay=np.power(1.0 - gamma, np.arange(1.0, ticks + 1)),
+        a_unit=a_unit,
+        a_x=a_x,
+        diff=diff,
+        steps=np.arange(1.0, periods + 1),
+        h=h,
+        inverse=np.linalg.inv(h),
+    )
 
 
 def plan_torque(
@@ -221,6 +254,11 @@ def plan_torque(
     gamma, dt = float(lag_gain_per_tick), float(tick_s)
     r_prev = min(max(float(last_request_nm), torque_min_nm), torque_max_nm)
     delay = max(0, int(dead_ticks))
+    w = float(smoothness_s2)
+    # The response to a unit request step depends only on the powertrain (γ, δ) and the grid;
+    # it is cached on γ to 3 significant digits (γ moves slowly once identified; a 0.1 % error
+    # of the lag's time constant is far below what its estimate is good for).
+    model = _unit_model(float(f"{gamma:.3g}"), delay, n, p, dt, float(f"{w:.3g}"))
 
     # Commands reaching the powertrain over the horizon with no change of plan.
     flight = list(in_flight_nm)[-delay:] if delay else []
@@ -228,43 +266,25 @@ def plan_torque(
         flight = [flight[0] if flight else r_prev] * (delay - len(flight)) + flight
     u_free = np.full(ticks, r_prev)
     u_free[: min(delay, ticks)] = flight[:ticks]
-    # The same for one unit ramp-step of the request in the first period.
-    u_unit = np.zeros(ticks)
-    ramp = np.minimum((np.arange(ticks - delay) + 1.0) / p, 1.0) if ticks > delay else None
-    if ramp is not None:
-        u_unit[delay:] = ramp
-    # Both through the lag at once: T(t+1) = (1 − γ) T(t) + γ u(t).
-    torques = np.zeros((2, ticks + 1))
-    torques[:, 1:] = lfilter([gamma], [1.0, gamma - 1.0], np.vstack((u_free, u_unit)), axis=1)
-    torques[0, 0] = applied_nm
-    torques[0, 1:] += (1.0 - gamma) ** np.arange(1, ticks + 1) * applied_nm
-    torque_free, torque_unit = torques[0], torques[1]
-    speed_free = np.empty(ticks + 1)
-    speed_free[0] = speed_mps
+    torque_free = np.empty(ticks + 1)
+    torque_free[0] = applied_nm
+    torque_free[1:] = lfilter([gamma], [1.0, gamma - 1.0], u_free) + model.decay * applied_nm
     load = load_mps2 + load_rate_mps3 * dt * (np.arange(ticks) + 0.5)
-    speed_free[1:] = speed_mps + dt * np.cumsum(
+    speed_free = speed_mps + dt * np.cumsum(
         gain * 0.5 * (torque_free[:-1] + torque_free[1:]) - load
     )
-    speed_unit = np.empty(ticks + 1)
-    speed_unit[0] = 0.0
-    speed_unit[1:] = dt * gain * np.cumsum(0.5 * (torque_unit[:-1] + torque_unit[1:]))
-
-    diff, index = _shift_index(n, p)
-    a_step = speed_unit[index]  # speed at the end of period m per unit step ΔR_j
-    ends = speed_free[p::p][:n]
-    # In acceleration units x = g R: v = v_free − R₋₁ A e₀ + (A D / g) x.
-    a_x = (a_step @ diff) / gain
-    target = s - ends + r_prev * a_step[:, 0]
-    w = float(smoothness_s2)
-    h = a_x.T @ a_x + w * (diff.T @ diff)
+    ends = speed_free[p - 1 :: p][:n]
+    # In acceleration units x = g R: v = v_free − R₋₁ g A₁ e₀ + (A₁ D) x, A₁ = A / g.
+    target = s - ends + r_prev * gain * model.a_unit[:, 0]
     x_prev = gain * r_prev
-    f = -(a_x.T @ target)
+    f = -(model.a_x.T @ target)
     f[0] -= w * x_prev
-    reach = rate_limit_nm_per_s * p * dt * np.arange(1, n + 1)
+    reach = rate_limit_nm_per_s * p * dt * model.steps
     lo = gain * np.maximum(torque_min_nm, r_prev - reach)
     hi = gain * np.minimum(torque_max_nm, r_prev + reach)
+    h = model.h
     x0 = None if warm_start_nm is None or warm_start_nm.shape != (n,) else gain * warm_start_nm
-    solved = solve_box_qp(h, f, lo, hi, x0)
+    solved = solve_box_qp(h, f, lo, hi, x0, inverse=model.inverse)
     requests = solved.x / gain
     saturated = 0
     if requests[0] >= hi[0] / gain - 1e-9 and solved.gradient[0] < 0.0:
@@ -273,11 +293,12 @@ def plan_torque(
         saturated = -1
     # Feasible for the gate step by step (the box only bounds the reachable range).
     step_max = rate_limit_nm_per_s * p * dt
-    steps = np.diff(requests, prepend=r_prev)
-    if float(np.abs(steps).max()) > step_max * (1.0 + 1e-12):
+    largest = max(abs(float(requests[0]) - r_prev), float(np.abs(np.diff(requests)).max(initial=0)))
+    if largest > step_max * (1.0 + 1e-12):
         previous = r_prev
         for j in range(n):
             value = min(max(float(requests[j]), previous - step_max), previous + step_max)
             requests[j] = previous = min(max(value, torque_min_nm), torque_max_nm)
-    predicted = ends + a_step @ (diff @ requests) - r_prev * a_step[:, 0]
+    a_step = gain * model.a_unit
+    predicted = ends + a_step @ (model.diff @ requests) - r_prev * a_step[:, 0]
     return TorquePlan(requests, predicted, saturated, solved.iterations, solved.converged)

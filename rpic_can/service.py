@@ -73,6 +73,13 @@ __all__ = [
 
 log = logging.getLogger("rpic_can.service")
 
+_CONTROLLER_STATUS_MEANING = {
+    "conservative": " (the car is not identified yet: planning with a cautious gain)",
+    "hold": " (no plan could be made: holding the last request)",
+    "designed": " (planning with the identified car)",
+}
+"""What a change of the controller's status means, for the log."""
+
 GIL_SWITCH_INTERVAL_S = 0.0005
 """How long another Python thread may hold the GIL while the loop waits (s)."""
 
@@ -384,6 +391,9 @@ class CruiseService:
             t = result.transition
             log.info("state %s -> %s (%s)", t.from_state.name, t.to_state.name, t.reason.value)
             self.telemetry.event(k, now, f"{t.from_state.name} -> {t.to_state.name}: {t.reason}")
+        if self._last is not None and result.controller_status is not self._last.controller_status:
+            why = _CONTROLLER_STATUS_MEANING.get(result.controller_status.value, "")
+            log.info("controller: %s%s", result.controller_status.value, why)
         text = self._describe(result.state, result.fault)
         if text != self._status_text:
             self._status_text = text

@@ -108,10 +108,16 @@ def desired_speeds(
     ref = np.asarray(reference_mps, dtype=np.float64)
     powers = alpha ** np.arange(ref.size, dtype=np.float64)
     raw = ref + powers * (speed_mps - ref[0])
+    up, down = accel_max_mps2 * period_s, decel_max_mps2 * period_s
+    raw_steps = np.diff(raw)  # raw[0] is the speed itself
+    ref_steps = np.diff(ref)
+    if bool(np.all(raw_steps <= np.maximum(up, ref_steps))) and bool(
+        np.all(raw_steps >= np.minimum(-down, ref_steps))
+    ):
+        return raw[1:].copy()  # nothing to clip (the common case)
     out = np.empty(ref.size - 1)
     previous = float(speed_mps)
-    up, down = accel_max_mps2 * period_s, decel_max_mps2 * period_s
-    steps = np.diff(ref)
+    steps = ref_steps
     for m in range(1, ref.size):
         # The reference's own step is always allowed (it starts at the driver's acceleration
         # when taking over and comes down to the comfort limits at the jerk limit).
