@@ -344,7 +344,9 @@ class CruiseControl:
 
         designed = False
         if (self._tick + 1) % self._period_ticks == 0:
-            designed = self._control_period(set_speed, applied)
+            designed = self._control_period(
+                set_speed, fused.estimate if fused is not None else math.nan
+            )
 
         state_before = self.gate.state
         if state_before is GateState.ENGAGED:
@@ -455,10 +457,12 @@ class CruiseControl:
                 j += 1
         return tuple(out)
 
-    def _control_period(self, set_speed: float, applied: float) -> bool:
+    def _control_period(self, set_speed: float, speed_now: float) -> bool:
         """End of a control period: the controller observes or designs; the reference moves.
 
-        Returns whether the controller designed.
+        ``speed_now`` is this tick's fused speed (the governor compares it with the reference
+        now; the period's mean lags by half a period, 0.15 m/s at 3 m/s²). Returns whether
+        the controller designed.
         """
         n = self._acc_fused
         estimate = self._acc_estimate / n if n else math.nan
@@ -520,7 +524,8 @@ class CruiseControl:
         # The reference governor: a saturated controller with the car behind the reference by
         # more than governor_gap_mps (in the direction the reference is heading) holds the
         # reference where it is until the car has caught up.
-        behind = self.reference.speed_mps - estimate
+        now = speed_now if math.isfinite(speed_now) else estimate
+        behind = self.reference.speed_mps - now
         heading = set_speed - self.reference.speed_mps
         gap = self.config.controller.governor_gap_mps
         self._governed = (

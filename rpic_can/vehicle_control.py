@@ -114,7 +114,8 @@ def desired_speeds(
     if bool(np.all(raw_steps <= np.maximum(up, ref_steps))) and bool(
         np.all(raw_steps >= np.minimum(-down, ref_steps))
     ):
-        return raw[1:].copy()  # nothing to clip (the common case)
+        unclipped: npt.NDArray[np.float64] = raw[1:].copy()
+        return unclipped  # nothing to clip (the common case)
     out = np.empty(ref.size - 1)
     previous = float(speed_mps)
     steps = ref_steps
