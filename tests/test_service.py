@@ -134,6 +134,9 @@ def test_demo_runs_twenty_seconds_and_prints_its_summary(tmp_path: Path) -> None
     assert run.returncode == 0, run.stderr
     assert "demo: 20 s" in run.stdout
     assert "tracking error" in run.stdout and "trusted" in run.stdout and "overruns" in run.stdout
+    # The ride the occupants feel (envelope and jerk), and the controller's status in the log.
+    assert "accel: 0.5 s mean" in run.stdout and "jerk: p99" in run.stdout, run.stdout
+    assert "controller: designed (planning with the identified car)" in run.stderr, run.stderr
     assert (tmp_path / "demo.rrd").stat().st_size > 10_000
     assert (tmp_path / "demo.png").stat().st_size > 10_000
 
