@@ -239,8 +239,8 @@ class CruiseControl:
         self._acc_applied_n = 0
         self._held_nm = math.nan
         self._ramp_from_nm = math.nan
-        self._ramp_ticks = 0  # ticks of the current ramp still to go (0: hold _held_nm)
-        self._ramp_done = 0
+        self._ramp_ticks = 0  # > 0 while a ramp to _held_nm is under way (0: hold _held_nm)
+        self._ramp_done = 0  # ticks of the current ramp done
         self._last_sent_nm = math.nan
         self._governed = False
         self.governed_periods = 0
