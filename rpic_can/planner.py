@@ -99,11 +99,19 @@ def solve_box_qp(
         target = x.copy()
         rhs = -f[free]
         if fixed.any():
-            rhs -= h[free][:, fixed] @ x[fixed]
-        solved = _solve_spd(h[free][:, free], rhs)
+            rhs -= h[np.ix_(free, fixed)] @ x[fixed]
+        solved = _solve_spd(h[np.ix_(free, free)], rhs)
         if solved is None:
             break
         target[free] = solved
+        inside = bool(np.all(solved >= lo[free])) and bool(np.all(solved <= hi[free]))
+        if inside:
+            # The Newton point of this active set is feasible: it is the optimum if the fixed
+            # variables still push outward there (KKT); then no confirming iteration is needed.
+            grad = h @ target + f
+            at_lo, at_hi = fixed & (x <= lo), fixed & (x >= hi)
+            if bool(np.all(grad[at_lo] >= 0.0)) and bool(np.all(grad[at_hi] <= 0.0)):
+                return BoxQpResult(target, iteration, True, grad)
         step = target - x
         t = 1.0
         while True:

@@ -187,6 +187,8 @@ class VehicleCruiseController:
         the powertrain's response is not yet identified (right after the first engagement, the
         requests have not moved yet), so that the first plans are gentle on any powertrain."""
         unknown = 1.0 - self.lag.confidence(settle_ticks=round(1.0 / self.tick_s))
+        # In steps of a tenth (the plan caches its matrices per weight): exactly 1 once known.
+        unknown = math.floor(unknown * 10.0) / 10.0
         factor = 1.0 + (self.settings.unidentified_smoothness_factor - 1.0) * unknown
         return self.settings.smoothness_s2 * factor
 

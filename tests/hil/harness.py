@@ -75,6 +75,11 @@ overrun_fault_s = 0.5
 [validity]
 stale_periods = 30.0
 bus_silence_s = 0.5
+
+# The emulated VM runs Python ~40x slower: the 2 s plan's worst case (a set-speed step, several
+# bounds active) took over one 50 ms tick there; a 1 s plan tracks the HIL car as well.
+[controller]
+plan_horizon_s = 1.0
 {section}"""
 
 
