@@ -15,8 +15,9 @@ done by the car's structure instead of a 3-parameter window regression:
 While the gain has not converged (a cold start with no driving to learn from), the plan uses a
 conservative gain — the estimate plus ``conservative_sigmas`` standard deviations, i.e. a car
 more responsive than believed — so that the requests are smaller than they would otherwise be
-(status ``CONSERVATIVE``). Implausible inputs (a fused speed or an applied torque outside
-physical ranges) and a filter that has lost the car are faults, reported to the gate.
+(status ``CONSERVATIVE``); the margin fades out continuously as the gain is identified.
+Implausible inputs (a fused speed or an applied torque outside physical ranges) and a filter
+that has lost the car are faults, reported to the gate.
 Nothing returns NaN: a plan that cannot be made holds the last request (status ``HOLD``).
 """
 
@@ -182,6 +183,17 @@ class VehicleCruiseController:
             return FaultCode.ESTIMATOR_DIVERGED
         return None
 
+    def _excess_gain_std(self) -> float:
+        """The cautious margin on the gain, 1/(kg·m): ``conservative_sigmas`` standard
+        deviations while the gain is not identified, faded out linearly as its relative std
+        falls from the converged level to half of it (a step at the threshold would jolt the
+        plan)."""
+        est = self.estimator.estimate()
+        std = math.sqrt(est.gain_var)
+        level = self.settings.estimator.converged_rel_std * est.gain
+        share = min(1.0, max(0.0, (std - 0.5 * level) / (0.5 * level)))
+        return self.settings.conservative_sigmas * std * share
+
     def _smoothness(self) -> float:
         """The request-step weight: up to ``unidentified_smoothness_factor`` times larger while
         the powertrain's response is not yet identified (right after the first engagement, the
@@ -203,11 +215,9 @@ class VehicleCruiseController:
         margin = self.settings.capability_margin
         g = est.gain
         load = est.load_mps2
-        if not est.converged:  # a cautious capability: the gain's lower bound
-            g = max(
-                self.settings.estimator.gain_min,
-                g - self.settings.conservative_sigmas * math.sqrt(est.gain_var),
-            )
+        excess = self._excess_gain_std()
+        if excess > 0.0:  # a cautious capability: the gain's lower bound
+            g = max(self.settings.estimator.gain_min, g - excess)
             if math.isfinite(self._last_applied):  # same acceleration at today's torque
                 load += (g - est.gain) * self._last_applied
         lag = self.lag.estimate()
@@ -232,14 +242,13 @@ class VehicleCruiseController:
             return Plan(request_nm=period.last_request_nm)
         gain, load = est.gain, est.load_mps2
         status = ControlStatus.DESIGNED
-        if not est.converged:
-            gain = min(
-                self.settings.estimator.gain_max,
-                gain + self.settings.conservative_sigmas * math.sqrt(est.gain_var),
-            )
+        excess = self._excess_gain_std()
+        if excess > 0.0:
+            gain = min(self.settings.estimator.gain_max, gain + excess)
             # Only the response to a change of torque is made cautious: the acceleration at
             # the torque applied now stays what the filter believes (g T − d unchanged).
             load += (gain - est.gain) * applied
+        if not est.converged:
             status = ControlStatus.CONSERVATIVE
         lag = self.lag.estimate()
         desired = desired_speeds(

@@ -9,7 +9,9 @@ one setting for every car; only the car and its gate limits change (sim/fleet.py
 * no 0.5 s mean acceleration outside +2.0 / −3.5 m/s² (+0.1 tolerance), the 2 s mean braking
   not below −3.5 m/s² (ISO 15622);
 * p99 jerk ≤ 4.5 m/s³; overshoot past a new set speed ≤ 0.3 m/s;
-* every set speed reached (within 0.3 m/s), in at most 3× the envelope-limited minimum time;
+* every set speed reached (within 0.3 m/s), in at most 4× the envelope-limited minimum time
+  (the minimum assumes ISO's 2.5 m/s³ jerk; a 0.6 s + 0.15 s powertrain behind a 1000 N·m/s
+  rate limit can deliver a third of that, and its reference is shaped to what it can deliver);
 * no fault latched.
 """
 
@@ -70,7 +72,7 @@ def check(r: FleetRun) -> list[str]:
         failures.append(f"p99 jerk {m.jerk_p99_mps3:.2f} m/s³ > 4.5")
     if not m.overshoot_mps <= 0.3:
         failures.append(f"overshoot {m.overshoot_mps:.2f} m/s > 0.3")
-    if m.reach_missed or not m.reach_ratio_worst <= 3.0:
+    if m.reach_missed or not m.reach_ratio_worst <= 4.0:
         failures.append(
             f"set speeds missed {m.reach_missed}, worst time {m.reach_ratio_worst:.2f}× minimum"
         )
