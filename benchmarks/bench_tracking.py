@@ -3,7 +3,7 @@
 Runs the HIL cruise drive (``tests/hil/test_hil_cruise.py``: engage at about 5 m/s, 12 -> 15 m/s,
 a 3 % hill, +500 kg, 15 -> 11 m/s) in simulated time with :func:`sim.closed_loop.simulate` —
 the daemon's own CruiseControl, ideal timing — for every seed, with no attack and with the FL
-wheel biased by +2 m/s, in two configurations: the HIL one (20 Hz ticks, 0.1 s control) and
+wheel biased by +2 m/s, in two configurations: the HIL one (10 Hz ticks, 0.1 s control) and
 the production default (100 Hz, 0.1 s). Per run: the largest and the rms |true speed − shaped
 reference| on engaged ticks at least 3 s after an engagement or a set-speed change, the true peak
 over all engaged ticks (transitions included), the 0.5 s mean acceleration range and the p99
@@ -58,7 +58,7 @@ def main() -> int:
     args = parser.parse_args()
     script = script_from_dict(tomllib.loads(CRUISE_SCRIPT))
     configs = {
-        "HIL (20 Hz, 0.1 s control)": parse_config(tomllib.loads(hil_config("vcan0"))),
+        "HIL (10 Hz, 0.1 s control)": parse_config(tomllib.loads(hil_config("vcan0"))),
         "production (100 Hz, 0.1 s control)": ServiceConfig(),
     }
     cases = {"no attack": (), "FL bias +2 m/s": (SensorAttack("FL", "bias", 2.0, 0.0),)}

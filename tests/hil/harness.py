@@ -3,8 +3,10 @@
 ``rpic-can run`` (the real CLI, the real SocketCAN bus), ``python -m sim vehicle`` and
 ``python -m sim attack`` run as subprocesses on vcan0; Debian's ``candump -L`` records the bus as
 an independent witness (conftest). Rates: in the emulated VM Python runs ~40x slower than on the
-host (docs/vcan-vm.md), so the service ticks at 20 Hz instead of 100 Hz; it designs every 0.1 s
-as in production; the vehicle steps its world every 20 ms.
+host, numpy's kernels more (docs/vcan-vm.md), so the service ticks at 10 Hz instead of 100 Hz; it
+designs every 0.1 s as in production (one tick a period); the vehicle steps its world every
+20 ms. At 20 Hz the vehicle form's worst planning tick (a set-speed step with several bounds
+active: 0.6–0.75 ms on the host) overran the 50 ms tick once per cruise drive in the VM.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 RPIC_CAN = Path(sys.executable).parent / "rpic-can"
 SIM = (sys.executable, "-m", "sim")
-TICK_S = 0.05
+TICK_S = 0.1
 CONTROL_S = 0.1  # the production control period
 START_TIMEOUT_S = 600.0  # Python start-up in the emulated VM takes tens of seconds
 
@@ -76,8 +78,8 @@ overrun_fault_s = 0.5
 stale_periods = 30.0
 bus_silence_s = 0.5
 
-# The emulated VM runs Python ~40x slower: the 2 s plan's worst case (a set-speed step, several
-# bounds active) took over one 50 ms tick there; a 1 s plan tracks the HIL car as well.
+# The emulated VM runs Python ~40x slower: a 1 s plan costs 20 % less in its worst case than the
+# 2 s one and tracks the HIL car as well (simulated: settled max 0.21 m/s either way).
 [controller]
 plan_horizon_s = 1.0
 {section}"""
