@@ -36,7 +36,16 @@ from rpic_can.planner import TorquePlan, plan_torque
 from rpic_can.powertrain_lag import LagEstimator
 from rpic_can.safety import FaultCode
 
-__all__ = ["LEAD_TIME_S", "VehicleControlSettings", "VehicleCruiseController", "desired_speeds"]
+__all__ = [
+    "ENVELOPE_MARGIN_MPS2",
+    "LEAD_TIME_S",
+    "VehicleControlSettings",
+    "VehicleCruiseController",
+    "desired_speeds",
+]
+
+ENVELOPE_MARGIN_MPS2 = 0.1
+"""How far inside the acceleration envelope the desired trajectory's steps stay, m/s²."""
 
 LEAD_TIME_S = 0.5
 """Time scale against which the powertrain's delay (lag + dead time) shares the rate limit, s:
@@ -103,13 +112,17 @@ def desired_speeds(
 ) -> npt.NDArray[np.float64]:
     """``s(1..N)`` with ``s(m) = r(m) + α^m (v̂ − r(0))``, each step within the envelope.
 
-    ``reference_mps`` is ``r(0..N)``. A step of ``s`` never exceeds ``accel_max · period`` up or
-    ``decel_max · period`` down, so a large error is closed at the comfort limits, not faster.
+    ``reference_mps`` is ``r(0..N)``. A step of ``s`` never exceeds ``(accel_max − margin) ·
+    period`` up or ``(decel_max − margin) · period`` down (margin: ``ENVELOPE_MARGIN_MPS2``),
+    so a large error is closed at the comfort limits, not faster.
     """
     ref = np.asarray(reference_mps, dtype=np.float64)
     powers = alpha ** np.arange(ref.size, dtype=np.float64)
     raw = ref + powers * (speed_mps - ref[0])
-    up, down = accel_max_mps2 * period_s, decel_max_mps2 * period_s
+    # The plan keeps ENVELOPE_MARGIN_MPS2 inside the envelope: the car tracks the plan with a
+    # small overshoot of its acceleration (0.05–0.1 m/s² in the HIL VM), which must stay inside.
+    up = (accel_max_mps2 - ENVELOPE_MARGIN_MPS2) * period_s
+    down = (decel_max_mps2 - ENVELOPE_MARGIN_MPS2) * period_s
     raw_steps = np.diff(raw)  # raw[0] is the speed itself
     ref_steps = np.diff(ref)
     if bool(np.all(raw_steps <= np.maximum(up, ref_steps))) and bool(
