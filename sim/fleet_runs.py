@@ -44,13 +44,6 @@ def controller_factory(name: str) -> Callable[[ServiceConfig], CruiseController]
     """The constructor of the named controller, given the run's service configuration."""
     if name == "rpic":
         return make_controller
-    if name == "paper-window":
-
-        def window(config: ServiceConfig) -> CruiseController:
-            c = config.controller.model_copy(update={"form": "window"})
-            return make_controller(config.model_copy(update={"controller": c}))
-
-        return window
     from sim import longitudinal  # the baselines; imported only when asked for
 
     def pi_ff(config: ServiceConfig) -> CruiseController:
@@ -65,6 +58,7 @@ def controller_factory(name: str) -> Callable[[ServiceConfig], CruiseController]
         return longitudinal.DeePCController(config.loop.tick_s, config.loop.ticks_per_control)
 
     factories: dict[str, Callable[[ServiceConfig], CruiseController]] = {
+        "paper-window": longitudinal.paper_window_controller,
         "pi-ff": pi_ff,
         "pi": pi,
         "deepc": deepc,

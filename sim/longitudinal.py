@@ -34,7 +34,8 @@ import numpy as np
 import numpy.typing as npt
 
 from rpic_can.config import ServiceConfig
-from rpic_can.control import ControlStatus, ParameterInvariantController
+from rpic_can.control import ControlStatus
+from rpic_can.cruise import make_controller
 from rpic_can.cruise_controller import Capability, CommandLimits, PeriodInput, Plan
 from rpic_can.safety import FaultCode
 from rpic_can.window_cruise import WindowCruiseController
@@ -372,20 +373,10 @@ class PIController:
 def paper_window_controller(config: ServiceConfig) -> WindowCruiseController:
     """The paper's windowed regression with ``config``'s window settings (as
     :func:`rpic_can.cruise.make_controller` builds it for ``controller.form = "window"``)."""
-    c = config.controller
-    return WindowCruiseController(
-        ParameterInvariantController(
-            window=c.window,
-            horizon=c.horizon,
-            u_min=config.safety.torque_min_nm,
-            u_max=config.safety.torque_max_nm,
-            excitation=c.excitation_nm,
-            rcond=c.rcond,
-            identification=c.identification,
-            input_gain_sign=c.input_gain_sign,
-            max_condition=c.max_condition,
-        )
-    )
+    window = config.controller.model_copy(update={"form": "window"})
+    controller = make_controller(config.model_copy(update={"controller": window}))
+    assert isinstance(controller, WindowCruiseController)
+    return controller
 
 
 # --------------------------------------------------------------------------- DeePC
