@@ -121,8 +121,9 @@ def desired_speeds(
     raw = ref + powers * (speed_mps - ref[0])
     # The plan keeps ENVELOPE_MARGIN_MPS2 inside the envelope: the car tracks the plan with a
     # small overshoot of its acceleration (0.05–0.1 m/s² in the HIL VM), which must stay inside.
-    up = (accel_max_mps2 - ENVELOPE_MARGIN_MPS2) * period_s
-    down = (decel_max_mps2 - ENVELOPE_MARGIN_MPS2) * period_s
+    # (Never more than half the limit itself, for a configured envelope below the margin.)
+    up = max(accel_max_mps2 - ENVELOPE_MARGIN_MPS2, 0.5 * accel_max_mps2) * period_s
+    down = max(decel_max_mps2 - ENVELOPE_MARGIN_MPS2, 0.5 * decel_max_mps2) * period_s
     raw_steps = np.diff(raw)  # raw[0] is the speed itself
     ref_steps = np.diff(ref)
     if bool(np.all(raw_steps <= np.maximum(up, ref_steps))) and bool(

@@ -189,6 +189,11 @@ def test_plan_saturates_toward_an_impossible_target_and_says_so() -> None:
     assert hold.saturated == 0
 
 
+def test_desired_trajectory_stays_positive_for_a_tiny_envelope() -> None:
+    s = desired_speeds(10.0, 0.5, np.full(11, 20.0), 0.1, 0.08, 0.08)
+    assert np.all(np.diff(np.r_[10.0, s]) > 0.0)  # still toward the target, at half the limit
+
+
 def test_desired_trajectory_closes_an_error_within_the_envelope() -> None:
     s = desired_speeds(10.0, 0.5, np.full(11, 20.0), 0.1, 2.0, 3.5)
     assert np.diff(np.r_[10.0, s]).max() <= 0.2 + 1e-12
