@@ -314,6 +314,21 @@ class Codec:
             raise KeyError(f"message: {message!r} is not in the catalogue")
         return entry.spec
 
+    def signal_range(self, message_name: str, signal_name: str) -> tuple[float, float, float]:
+        """``(lowest, highest, resolution)`` a payload signal can carry, in its unit.
+
+        Raises:
+            KeyError: if the message or the signal is not in the catalogue.
+        """
+        for signal in self._entry(message_name).signals:
+            if signal.name == signal_name:
+                return (
+                    signal.raw_min * signal.scale + signal.offset,
+                    signal.raw_max * signal.scale + signal.offset,
+                    signal.scale,
+                )
+        raise KeyError(f"signal_name: {message_name!r} has no payload signal {signal_name!r}")
+
     def choices(self, message_name: str, signal_name: str) -> dict[int, str]:
         """The enum of a signal (raw value → name); empty for non-enum signals."""
         message = self._entry(message_name).message

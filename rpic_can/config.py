@@ -2,16 +2,21 @@
 
 Every value has a default suited to a passenger car on a 500 kbit/s bus; a file only needs
 the values that differ. Every invalid value is rejected at start with its field path and the
-reason (:class:`ConfigError`). Units are in the field names: ``_mps`` m/s, ``_s`` seconds,
-``_hz`` hertz, ``_nm`` N·m. α*, η and σ are per *control period* and in m/s (DESIGN.md §2b).
+reason (:class:`ConfigError`). Types are strict: ``rate_hz = "100"`` or ``enabled = "yes"`` is
+refused, not coerced (an integer is accepted where a number is expected); no number may be
+infinite or NaN; a file that is not UTF-8 text is refused. Units are in the field names:
+``_mps`` m/s, ``_s`` seconds, ``_hz`` hertz, ``_nm`` N·m. α*, η and σ are per *control period*
+and in m/s (DESIGN.md §2b).
 """
 
 from __future__ import annotations
 
 import tomllib
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Literal
 
+import can
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -21,7 +26,9 @@ from pydantic import (
     model_validator,
 )
 
-from rpic_can.telemetry import ENTITY_GROUPS
+from rpic_can.codec import Codec
+from rpic_can.fusion import max_corrupted as fusion_max_corrupted
+from rpic_can.telemetry import ENTITY_GROUPS, check_connect_url
 from rpic_can.validity import SPEED_SENSORS
 
 __all__ = [
@@ -54,15 +61,32 @@ class ConfigError(ValueError):
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: a TOML string or boolean is never coerced into a number (or back); no inf/NaN.
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+
+@lru_cache(maxsize=1)
+def torque_signal_range() -> tuple[float, float, float]:
+    """``(lowest, highest, resolution)`` of TORQUE_REQUEST's torque in the packaged DBC, N·m."""
+    return Codec().signal_range("TORQUE_REQUEST", "TORQUE_REQUEST")
 
 
 class BusConfig(_Section):
     """The CAN bus (python-can's ``interface`` and ``channel``)."""
 
     interface: str = "socketcan"
-    channel: str = "can0"
+    channel: str = Field("can0", min_length=1)
     bitrate: int = Field(500_000, gt=0, le=1_000_000, description="bit/s (classic CAN)")
+
+    @field_validator("interface")
+    @classmethod
+    def _known_interface(cls, value: str) -> str:
+        if value not in can.VALID_INTERFACES:
+            raise ValueError(
+                f"unknown python-can interface {value!r}; known: "
+                f"{', '.join(sorted(can.VALID_INTERFACES))}"
+            )
+        return value
 
 
 class LoopConfig(_Section):
@@ -99,6 +123,13 @@ class LoopConfig(_Section):
                 f"control_period_s: {self.control_period_s} s is not a whole number of "
                 f"{self.tick_s:g} s ticks"
             )
+        per_status = self.rate_hz / self.status_rate_hz
+        if per_status < 1 or abs(per_status - round(per_status)) > 1e-6:
+            raise ValueError(
+                f"status_rate_hz: {self.status_rate_hz:g} Hz is not the tick rate "
+                f"{self.rate_hz:g} Hz divided by a whole number (the status frame goes out "
+                f"every n-th tick)"
+            )
         return self
 
 
@@ -106,14 +137,20 @@ class SensorConfig(_Section):
     """One speed sensor: ``reading = gain · speed + noise`` with noise ``std_mps``."""
 
     enabled: bool = True
-    gain: float = Field(1.0, gt=0, description="reading per unit of true speed")
-    std_mps: float = Field(0.05, gt=0, description="noise standard deviation, m/s")
+    gain: float = Field(
+        1.0, ge=0.5, le=2.0, description="reading per unit of true speed (0.5..2: beyond, broken)"
+    )
+    std_mps: float = Field(
+        0.05, ge=1e-4, le=10.0, description="noise standard deviation, m/s (1e-4..10)"
+    )
 
 
 class GnssSensorConfig(SensorConfig):
     """The GNSS speed: its noise is the frame's speed accuracy, floored at ``std_mps``."""
 
-    std_mps: float = Field(0.05, gt=0, description="lowest noise std believed, m/s")
+    std_mps: float = Field(
+        0.1, ge=1e-4, le=10.0, description="lowest noise std believed, m/s (1e-4..10)"
+    )
     use_frame_accuracy: bool = True
 
 
@@ -122,7 +159,7 @@ class SensorsConfig(_Section):
     FR: SensorConfig = SensorConfig()
     RL: SensorConfig = SensorConfig()
     RR: SensorConfig = SensorConfig()
-    GNSS: GnssSensorConfig = GnssSensorConfig(std_mps=0.1)
+    GNSS: GnssSensorConfig = GnssSensorConfig()
 
     def by_name(self, name: str) -> SensorConfig:
         value: SensorConfig = getattr(self, name)
@@ -188,7 +225,10 @@ class ControllerConfig(_Section):
         50.0, ge=0, le=1000, description="start-up excitation amplitude while the window is short"
     )
     max_condition: float = Field(
-        float("inf"), ge=1, description="a worse-conditioned window keeps the last good fit"
+        float("inf"),
+        ge=1,
+        allow_inf_nan=True,
+        description="a worse-conditioned window keeps the last good fit (inf: no limit)",
     )
     rcond: float = Field(1e-9, gt=0, lt=1)
 
@@ -252,6 +292,19 @@ class SafetyConfig(_Section):
     def _limits(self) -> SafetyConfig:
         if self.torque_min_nm >= self.torque_max_nm:
             raise ValueError("torque_min_nm: must be below torque_max_nm")
+        lowest, highest, step = torque_signal_range()
+        for name in ("torque_min_nm", "torque_max_nm"):
+            value = getattr(self, name)
+            if not lowest <= value <= highest:
+                raise ValueError(
+                    f"{name}: {value:g} N·m is outside the torque request's DBC range "
+                    f"[{lowest:g}, {highest:g}] N·m"
+                )
+            steps = value / step
+            if abs(steps - round(steps)) > 1e-9:
+                raise ValueError(
+                    f"{name}: {value:g} N·m is not on the torque request's {step:g} N·m grid"
+                )
         return self
 
 
@@ -266,7 +319,7 @@ class ValidityThresholds(_Section):
 class TelemetrySinkConfig(_Section):
     """rerun sinks (see docs/telemetry.md); several may be on at once."""
 
-    save_path: Path | None = Field(None, description="record to this .rrd file")
+    save_path: Path | None = Field(None, strict=False, description="record to this .rrd file")
     spawn: bool = Field(False, description="spawn a local viewer")
     connect_url: str | None = Field(None, description="gRPC URL of a running viewer")
     serve_web: bool = Field(False, description="serve a web viewer")
@@ -279,6 +332,33 @@ class TelemetrySinkConfig(_Section):
     file_footer: bool = Field(
         False, description="write the .rrd manifest (costs memory that grows with the drive)"
     )
+    save_max_bytes: int = Field(
+        256 * 1024 * 1024,
+        ge=1024 * 1024,
+        description="size at which the .rrd file moves to PATH.1 and a new one starts, bytes",
+    )
+    save_files_kept: int = Field(
+        2, ge=1, le=100, description=".rrd files kept, the current one included"
+    )
+
+    @field_validator("connect_url")
+    @classmethod
+    def _rerun_url(cls, value: str | None) -> str | None:
+        if value is None:
+            return None
+        try:
+            return check_connect_url(value)
+        except ValueError as error:
+            raise ValueError(str(error).removeprefix("connect_url: ")) from None
+
+    @model_validator(mode="after")
+    def _distinct_ports(self) -> TelemetrySinkConfig:
+        if self.serve_web and self.web_port == self.grpc_port:
+            raise ValueError(
+                f"web_port: the web viewer and the gRPC server need two ports, both are "
+                f"{self.web_port}"
+            )
+        return self
 
     @field_validator("entity_decimate")
     @classmethod
@@ -295,7 +375,9 @@ class TelemetrySinkConfig(_Section):
 class JournalConfig(_Section):
     """The tick journal for ``rpic-can replay`` (docs/replay.md); off unless ``path`` is set."""
 
-    path: Path | None = Field(None, description="write the tick journal (JSON Lines) here")
+    path: Path | None = Field(
+        None, strict=False, description="write the tick journal (JSON Lines) here"
+    )
     max_bytes: int = Field(
         256 * 1024 * 1024,
         ge=64 * 1024,
@@ -338,10 +420,25 @@ class ServiceConfig(_Section):
     @model_validator(mode="after")
     def _consistent(self) -> ServiceConfig:
         enabled = len(self.sensor_names)
+        if enabled == 0:
+            raise ValueError("sensors: every speed sensor is disabled")
         if self.safety.min_valid_speed_sensors > enabled:
             raise ValueError(
                 f"safety.min_valid_speed_sensors: {self.safety.min_valid_speed_sensors} "
                 f"exceeds the {enabled} enabled sensors"
+            )
+        m = self.fusion.max_corrupted
+        if m is not None and m > fusion_max_corrupted(enabled):
+            raise ValueError(
+                f"fusion.max_corrupted: {m} exceeds the {fusion_max_corrupted(enabled)} that "
+                f"{enabled} enabled sensors tolerate (a healthy majority is needed)"
+            )
+        per_tick = self.safety.rate_limit_nm_per_s * self.loop.tick_s
+        step = torque_signal_range()[2]
+        if per_tick < step:
+            raise ValueError(
+                f"safety.rate_limit_nm_per_s: {self.safety.rate_limit_nm_per_s:g} N·m/s is less "
+                f"than one {step:g} N·m step per {self.loop.tick_s:g} s tick"
             )
         return self
 
@@ -366,10 +463,17 @@ def parse_config(data: dict[str, Any], source: str = "<dict>") -> ServiceConfig:
 def load_config(path: str | Path) -> ServiceConfig:
     """Read and validate a TOML configuration file."""
     file = Path(path)
+    if file.is_dir():
+        raise ConfigError(str(file), [("(file)", "is a directory, not a TOML file")])
     try:
         text = file.read_text(encoding="utf-8")
     except OSError as error:
         raise ConfigError(str(file), [("(file)", f"cannot be read: {error.strerror}")]) from None
+    except UnicodeDecodeError as error:
+        raise ConfigError(
+            str(file),
+            [("(file)", f"is not UTF-8 text (byte {error.start}): not a TOML configuration")],
+        ) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:

@@ -26,7 +26,7 @@ def test_example_config_passes_and_matches_the_defaults() -> None:
     [
         ({"loop": {"rate_hz": -5}}, "loop.rate_hz", "greater than 0"),
         ({"loop": {"rate_hz": 100, "control_period_s": 0.105}}, "loop", "whole number"),
-        ({"sensors": {"FL": {"std_mps": 0}}}, "sensors.FL.std_mps", "greater than 0"),
+        ({"sensors": {"FL": {"std_mps": 0}}}, "sensors.FL.std_mps", "greater than or equal"),
         ({"sensors": {"XX": {}}}, "sensors.XX", "Extra inputs"),
         ({"bus": {"chanel": "can0"}}, "bus.chanel", "Extra inputs"),
         ({"fusion": {"policy": "vote"}}, "fusion.policy", "'paper' or 'chi2'"),
@@ -42,6 +42,44 @@ def test_example_config_passes_and_matches_the_defaults() -> None:
         ({"validity": {"invalid_after": 0}}, "validity.invalid_after", "greater than or equal"),
         ({"telemetry": {"web_port": 70000}}, "telemetry.web_port", "less than 65536"),
         ({"telemetry": {"entity_decimate": {"speeds": 2}}}, "telemetry.entity_decimate", "unknown"),
+        # issue 13: accepted by check-config, refused or crashing in `run` before
+        ({"safety": {"torque_max_nm": 2000.3}}, "safety", "0.5 N·m grid"),
+        ({"safety": {"torque_max_nm": 6000}}, "safety", "DBC range [-5000, 5000]"),
+        ({"safety": {"torque_min_nm": -5000.5}}, "safety", "DBC range"),
+        ({"safety": {"rate_limit_nm_per_s": 20}}, "(file)", "one 0.5 N·m step"),
+        ({"design": {"eta_mps2": float("inf")}}, "design.eta_mps2", "finite number"),
+        ({"validity": {"stale_periods": float("inf")}}, "validity.stale_periods", "finite"),
+        ({"validity": {"stale_periods": float("nan")}}, "validity.stale_periods", "finite"),
+        ({"sensors": {"FL": {"gain": float("inf")}}}, "sensors.FL.gain", "finite"),
+        ({"sensors": {"FL": {"gain": 5.0}}}, "sensors.FL.gain", "less than or equal to 2"),
+        ({"sensors": {"FL": {"std_mps": float("inf")}}}, "sensors.FL.std_mps", "finite"),
+        ({"sensors": {"FL": {"std_mps": 1e-310}}}, "sensors.FL.std_mps", "greater than or equal"),
+        ({"telemetry": {"connect_url": "localhost:9876"}}, "telemetry.connect_url", "scheme"),
+        (
+            {"telemetry": {"connect_url": "rerun+http://127.0.0.1:99999/proxy"}},
+            "telemetry.connect_url",
+            "bad port",
+        ),
+        ({"bus": {"interface": "sockcan"}}, "bus.interface", "unknown python-can interface"),
+        ({"bus": {"channel": ""}}, "bus.channel", "at least 1 character"),
+        # strict types: never coerced
+        ({"loop": {"rate_hz": "100"}}, "loop.rate_hz", "valid number"),
+        ({"sensors": {"FL": {"enabled": "yes"}}}, "sensors.FL.enabled", "valid boolean"),
+        ({"bus": {"bitrate": True}}, "bus.bitrate", "valid integer"),
+        ({"fusion": {"max_corrupted": True}}, "fusion.max_corrupted", "valid integer"),
+        # consistent values
+        ({"fusion": {"max_corrupted": 10}}, "(file)", "fusion.max_corrupted: 10 exceeds the 2"),
+        ({"loop": {"status_rate_hz": 30}}, "loop", "status_rate_hz: 30 Hz"),
+        (
+            {"telemetry": {"serve_web": True, "web_port": 9876, "grpc_port": 9876}},
+            "telemetry",
+            "two ports",
+        ),
+        (
+            {"sensors": {n: {"enabled": False} for n in ("FL", "FR", "RL", "RR", "GNSS")}},
+            "(file)",
+            "every speed sensor is disabled",
+        ),
     ],
 )
 def test_bad_values_are_named(document: dict[str, object], path: str, reason: str) -> None:
@@ -50,6 +88,30 @@ def test_bad_values_are_named(document: dict[str, object], path: str, reason: st
     paths = [p for p, _ in info.value.errors]
     assert path in paths, info.value.errors
     assert any(reason in r for p, r in info.value.errors if p == path), info.value.errors
+
+
+def test_a_gnss_table_without_std_gets_the_same_default_as_no_table() -> None:
+    assert (
+        parse_config({"sensors": {"GNSS": {"enabled": True}}}).sensors.GNSS.std_mps
+        == parse_config({}).sensors.GNSS.std_mps
+        == load_config(EXAMPLE).sensors.GNSS.std_mps
+        == 0.1
+    )
+
+
+def test_integers_are_accepted_where_a_number_is_expected() -> None:
+    config = parse_config({"loop": {"rate_hz": 50}, "safety": {"torque_max_nm": 1500}})
+    assert config.loop.rate_hz == 50.0
+    assert isinstance(config.loop.rate_hz, float)
+
+
+def test_a_binary_or_non_utf8_file_is_a_config_error(tmp_path: Path) -> None:
+    binary = tmp_path / "x.toml"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00\x00")
+    with pytest.raises(ConfigError, match="not UTF-8 text"):
+        load_config(binary)
+    with pytest.raises(ConfigError, match="is a directory"):
+        load_config(tmp_path)
 
 
 def test_every_error_is_reported_at_once() -> None:
