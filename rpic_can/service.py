@@ -58,7 +58,13 @@ from rpic_can.journal import (
 )
 from rpic_can.safety import INACTIVE, FaultCode, GateState, TorqueCommand
 from rpic_can.sdnotify import Notifier, watchdog_interval_s
-from rpic_can.telemetry import Telemetry, TelemetryConfig, TickRecord
+from rpic_can.telemetry import (
+    Telemetry,
+    TelemetryConfig,
+    TickRecord,
+    file_path_problem,
+    sink_problems,
+)
 from rpic_can.validity import Receiver
 
 __all__ = [
@@ -67,6 +73,7 @@ __all__ = [
     "LoopStats",
     "journal_header",
     "open_bus",
+    "preflight",
     "receive_filters",
     "telemetry_config",
 ]
@@ -159,6 +166,48 @@ def telemetry_config(config: ServiceConfig) -> TelemetryConfig:
         decimate=t.decimate,
         entity_decimate=dict(t.entity_decimate),
         file_footer=t.file_footer,
+        save_max_bytes=t.save_max_bytes,
+        save_files_kept=t.save_files_kept,
+    )
+
+
+def preflight(config: ServiceConfig) -> list[str]:
+    """Every start-up check of ``rpic-can run`` that needs no bus, made the way ``run`` makes
+    them: the codec and the packaged DBC, the receive rules, the whole numeric path built from
+    the configuration and run once on made-up data (as the loop's warm-up does), the torque
+    limits encoded into a request frame. Returns warnings: what ``run`` would switch off and
+    go on without (a telemetry sink, the journal).
+
+    Raises:
+        ValueError, RuntimeError, OSError: what would stop ``run`` from starting.
+    """
+    codec = Codec()
+    Receiver(codec, validity_config(config))
+    cruise = CruiseControl(config)
+    cruise.warm_up()
+    s = config.safety
+    for torque in (s.torque_min_nm, s.torque_max_nm):
+        codec.encode("TORQUE_REQUEST", request_signals(TorqueCommand(True, torque)), 0)
+    warnings = [
+        f"telemetry {sink}: {why}; run goes on without it"
+        for sink, why in sink_problems(telemetry_config(config)).items()
+    ]
+    if config.journal.path is not None:
+        why = file_path_problem(config.journal.path)
+        if why is not None:
+            warnings.append(f"journal: {why}; run goes on without it")
+    return warnings
+
+
+def make_telemetry(config: ServiceConfig, sensor_names: tuple[str, ...]) -> Telemetry:
+    """The service's telemetry from the configuration, tolerant: a sink that cannot be opened
+    (port in use, folder not writable, rerun-sdk missing) is logged and left out."""
+    return Telemetry(
+        telemetry_config(config),
+        sensor_names,
+        u_limits=(config.safety.torque_min_nm, config.safety.torque_max_nm),
+        eta=config.design.eta_mps2,
+        tolerant=True,
     )
 
 
@@ -223,23 +272,22 @@ class CruiseService:
         on_tick: Callable[[TickResult], None] | None = None,
     ) -> None:
         self.config = config
-        self._own_bus = bus is None
-        self.bus = bus if bus is not None else open_bus(config)
         self.clock = clock
         self.notify = notifier if notifier is not None else Notifier()
         self.codec = Codec()
         self.receiver = Receiver(self.codec, validity_config(config))
         self.cruise = CruiseControl(config)
+        # Telemetry never keeps the controller from starting: a sink that cannot be opened is
+        # logged and left out (Telemetry.disabled_sinks), the others go on.
         self.telemetry = (
-            telemetry
-            if telemetry is not None
-            else Telemetry(
-                telemetry_config(config),
-                self.cruise.sensors,
-                u_limits=(config.safety.torque_min_nm, config.safety.torque_max_nm),
-                eta=config.design.eta_mps2,
-            )
+            telemetry if telemetry is not None else make_telemetry(config, self.cruise.sensors)
         )
+        self._own_bus = bus is None
+        try:
+            self.bus = bus if bus is not None else open_bus(config)
+        except BaseException:
+            self.telemetry.close()
+            raise
         self.on_tick = on_tick
         self.stats = LoopStats()
         self._queue = _FrameQueue(clock)
@@ -285,11 +333,17 @@ class CruiseService:
             sys.setswitchinterval(switch_interval)
 
     def _run(self, tick_s: float, duration_s: float | None) -> None:
-        self._notifier = can.Notifier(self.bus, [self._queue], timeout=0.05)
-        self._open_journal()
-        warm = time.perf_counter()
-        self.cruise.warm_up()
-        log.debug("numeric path warmed up in %.1f ms", (time.perf_counter() - warm) * 1e3)
+        try:
+            self._notifier = can.Notifier(self.bus, [self._queue], timeout=0.05)
+            self._open_journal()
+            warm = time.perf_counter()
+            self.cruise.warm_up()
+            log.debug("numeric path warmed up in %.1f ms", (time.perf_counter() - warm) * 1e3)
+        except BaseException:
+            log.exception("cannot start the control loop: sending the inactive request")
+            self._send_final("start-up failed")
+            self._shutdown("start-up failed")
+            raise
         watchdog_s = watchdog_interval_s()
         self.notify.ready(self._describe(GateState.OFF, FaultCode.NONE))
         log.info(
@@ -321,7 +375,8 @@ class CruiseService:
                 cpu0 = time.thread_time()
                 overrun_fault = late_by > self.config.loop.overrun_fault_s
                 if overrun_fault:
-                    self.cruise.force_fault(now, FaultCode.LOOP_OVERRUN)
+                    late = f"{late_by * 1e3:.0f} ms late"
+                    self._force_fault(now, k, FaultCode.LOOP_OVERRUN, late)
                 self._tick(now, k, lateness, overrun_fault)
                 if watchdog_s is not None and now >= next_watchdog:
                     self.notify.watchdog()
@@ -375,7 +430,9 @@ class CruiseService:
             self._tx_failures >= TX_FAILURES_FOR_BUS_FAULT and result.state is GateState.ENGAGED
         )
         if bus_fault:
-            self.cruise.force_fault(now, FaultCode.BUS_FAULT)
+            self._force_fault(
+                now, k, FaultCode.BUS_FAULT, f"{self._tx_failures} sends in a row failed"
+            )
         status = None
         if k % self.config.loop.ticks_per_status == 0:
             status = self._send_status(result)
@@ -389,8 +446,16 @@ class CruiseService:
             self.journal.tick(TickEntry(k, now, lateness, tuple(drained), forced, torque, status))
         if result.transition is not None:
             t = result.transition
-            log.info("state %s -> %s (%s)", t.from_state.name, t.to_state.name, t.reason.value)
-            self.telemetry.event(k, now, f"{t.from_state.name} -> {t.to_state.name}: {t.reason}")
+            level = logging.ERROR if t.to_state is GateState.FAULT else logging.INFO
+            log.log(
+                level, "state %s -> %s (%s)", t.from_state.name, t.to_state.name, t.reason.value
+            )
+            self.telemetry.event(
+                k,
+                now,
+                f"{t.from_state.name} -> {t.to_state.name}: {t.reason}",
+                level="error" if level == logging.ERROR else "info",
+            )
         if self._last is not None and result.controller_status is not self._last.controller_status:
             why = _CONTROLLER_STATUS_MEANING.get(result.controller_status.value, "")
             log.info("controller: %s%s", result.controller_status.value, why)
@@ -402,6 +467,18 @@ class CruiseService:
         self._last = result
         if self.on_tick is not None:
             self.on_tick(result)
+
+    def _force_fault(self, now: float, k: int, fault: FaultCode, why: str) -> None:
+        """Latch a fault the loop saw (overrun, bus) and say so where the gate's own faults go."""
+        transition = self.cruise.force_fault(now, fault).transition
+        if transition is None:
+            return  # already in FAULT: the first fault stays latched and was logged
+        text = (
+            f"{transition.from_state.name} -> {transition.to_state.name}: "
+            f"{transition.reason.value} ({why})"
+        )
+        log.error("state %s", text)
+        self.telemetry.event(k, now, text, level="error")
 
     def _describe(self, state: GateState, fault: FaultCode) -> str:
         return f"state={state.name.lower()} fault={fault.name.lower()}"
@@ -480,7 +557,5 @@ class CruiseService:
             self.bus.shutdown()
         log.info("%s after %d ticks, %d overruns", why, self.stats.ticks, self.stats.overruns)
         totals = self.receiver.counters().totals
-        log.info(
-            "received frames by verdict: %s",
-            ", ".join(f"{reason}={count}" for reason, count in sorted(totals.items()) if count),
-        )
+        verdicts = ", ".join(f"{why}={count}" for why, count in sorted(totals.items()) if count)
+        log.info("received frames by verdict: %s", verdicts or "none received")

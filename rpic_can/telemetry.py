@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import shutil
 import socket
 import sys
@@ -54,7 +55,7 @@ import threading
 import time
 import uuid
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -71,7 +72,11 @@ __all__ = [
     "Telemetry",
     "TelemetryConfig",
     "TickRecord",
+    "check_connect_url",
+    "file_path_problem",
     "make_blueprint",
+    "rerun_available",
+    "sink_problems",
 ]
 
 _LOG = logging.getLogger(__name__)
@@ -90,6 +95,18 @@ ENTITY_GROUPS: Final[Mapping[str, str]] = {
 }
 
 _URL_SCHEMES: Final = ("rerun://", "rerun+http://", "rerun+https://")
+
+RERUN_MISSING: Final = (
+    "rerun-sdk is not installed, and telemetry needs it: pip install 'rpic_can[telemetry]' "
+    "(or turn the telemetry sinks off)"
+)
+
+
+def rerun_available() -> bool:
+    """True when the ``rerun`` package (rerun-sdk) can be imported."""
+    import importlib.util
+
+    return importlib.util.find_spec("rerun") is not None
 _LEVELS: Final = ("trace", "debug", "info", "warn", "error", "critical")
 
 
@@ -170,6 +187,11 @@ class TelemetryConfig:
         probe_period_s: how often a viewer's TCP port is probed to connect or drop it (s).
         probe_timeout_s: timeout of one probe (s).
         viewer_memory_limit: memory limit passed to a spawned viewer, e.g. ``"25%"``, ``"2GB"``.
+        save_max_bytes: when the ``.rrd`` file reaches this size (bytes; checked every
+            ``flush_period_s``) it moves to ``PATH.1`` (older ones to ``PATH.2`` …) and a new
+            file starts, which holds the static data (blueprint, limits) again.
+        save_files_kept: files kept, the current one included; older ones are deleted. The
+            disk used is at most about ``save_max_bytes · save_files_kept``.
     """
 
     save_path: Path | None = None
@@ -189,19 +211,14 @@ class TelemetryConfig:
     probe_period_s: float = 1.0
     probe_timeout_s: float = 0.2
     viewer_memory_limit: str = "25%"
+    save_max_bytes: int = 256 * 1024 * 1024
+    save_files_kept: int = 2
 
     def __post_init__(self) -> None:
         if self.save_path is not None:  # accept a str path too
             object.__setattr__(self, "save_path", Path(self.save_path))
         if self.connect_url is not None:
-            url = self.connect_url
-            if not isinstance(url, str) or not url.startswith(_URL_SCHEMES):
-                raise ValueError(
-                    f"connect_url: scheme must be one of {', '.join(_URL_SCHEMES)}, got {url!r}"
-                )
-            if not url.rstrip("/").endswith("/proxy"):
-                raise ValueError(f"connect_url: path must be /proxy (rerun's gRPC), got {url!r}")
-            _host_port(url)
+            check_connect_url(self.connect_url)
         _check_port("web_port", self.web_port)
         _check_port("spawn_port", self.spawn_port)
         _check_port("grpc_port", self.grpc_port)
@@ -211,6 +228,8 @@ class TelemetryConfig:
                 f"and serve_web are on, both are {self.grpc_port}"
             )
         _check_count("decimate", self.decimate)
+        _check_count("save_max_bytes", self.save_max_bytes)
+        _check_count("save_files_kept", self.save_files_kept)
         _check_count("queue_size", self.queue_size)
         for group, n in self.entity_decimate.items():
             if group not in ENTITY_GROUPS:
@@ -269,6 +288,19 @@ class _Remote:
     connects: int = 0
 
 
+def check_connect_url(url: object) -> str:
+    """``url`` if it is a rerun gRPC URL (``rerun+http://host:port/proxy``), else ValueError
+    saying what is wrong with it (prefixed ``connect_url:``)."""
+    if not isinstance(url, str) or not url.startswith(_URL_SCHEMES):
+        raise ValueError(
+            f"connect_url: scheme must be one of {', '.join(_URL_SCHEMES)}, got {url!r}"
+        )
+    if not url.rstrip("/").endswith("/proxy"):
+        raise ValueError(f"connect_url: path must be /proxy (rerun's gRPC), got {url!r}")
+    _host_port(url)
+    return url
+
+
 def _host_port(url: str) -> tuple[str, int]:
     parts = urlsplit(url)
     default = 80 if parts.scheme == "rerun+http" else 443
@@ -279,6 +311,46 @@ def _host_port(url: str) -> tuple[str, int]:
     if not parts.hostname:
         raise ValueError(f"connect_url: no host in {url!r}")
     return parts.hostname, port
+
+
+def file_path_problem(path: Path) -> str | None:
+    """None if a file ``path`` can be created (its folder exists or can be made, writable),
+    else why not."""
+    if path.is_dir():
+        return f"{path} is a directory, not a file"
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        return f"{folder} is not a directory"
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return f"{folder} is not writable"
+    return None
+
+
+def sink_problems(config: TelemetryConfig) -> dict[str, str]:
+    """What would keep each configured sink from opening, checked without opening it: sink →
+    why. The service starts without such a sink (and logs why); ``rpic-can check-config``
+    prints these. Empty when every configured sink looks usable."""
+    problems: dict[str, str] = {}
+    if not config.enabled:
+        return problems
+    if not rerun_available():
+        return {"telemetry": RERUN_MISSING}
+    if config.save_path is not None:
+        why = file_path_problem(config.save_path)
+        if why is not None:
+            problems["save_path"] = why
+    if config.serve_web:
+        for name, port in (("grpc_port", config.grpc_port), ("web_port", config.web_port)):
+            try:
+                _check_bindable(name, port)
+            except RuntimeError as exc:
+                problems["serve_web"] = str(exc)
+                break
+    if config.spawn and shutil.which("rerun") is None and _viewer_executable() is None:
+        problems["spawn"] = "no rerun viewer executable found (pip install rerun-sdk)"
+    return problems
 
 
 def _check_bindable(name: str, port: int) -> None:
@@ -412,6 +484,7 @@ class Telemetry:
         state_unit: str = "m/s",
         input_unit: str = "N·m",
         recording_id: str | None = None,
+        tolerant: bool = False,
     ) -> None:
         names = tuple(sensor_names)
         if isinstance(sensor_names, str) or not names:
@@ -455,6 +528,13 @@ class Telemetry:
         self._thread: threading.Thread | None = None
         self._recording_id = recording_id if recording_id is not None else uuid.uuid4().hex
         self._local: Any = None
+        self._file: Any = None
+        self._file_has_records = False
+        self._tolerant = tolerant
+        self.disabled_sinks: dict[str, str] = {}
+        """Sinks left out because they could not be opened (``tolerant``): sink → why."""
+        self.rotations = 0
+        """How often the ``.rrd`` file was full and moved aside."""
         self._remotes: list[_Remote] = []
         self._droppers: list[threading.Thread] = []
         self._active = config.enabled
@@ -464,6 +544,15 @@ class Telemetry:
             return
         try:
             self._open()
+        except RuntimeError as exc:
+            for stream in self._streams():
+                _drop_stream(stream)
+            if not self._tolerant:
+                raise
+            self.disabled_sinks["telemetry"] = str(exc)
+            _LOG.error("telemetry: off: %s", exc)
+            self._active = False
+            return
         except BaseException:
             for stream in self._streams():
                 _drop_stream(stream)
@@ -558,8 +647,7 @@ class Telemetry:
         self._wake.set()
         if self._thread is not None:
             self._thread.join()
-        streams = [s for s in (self._local, *(r.stream for r in self._remotes)) if s is not None]
-        for stream in streams:
+        for stream in self._streams():
             try:
                 stream.flush(timeout_sec=self._config.close_timeout_s)
             except Exception as exc:  # a viewer that went away while connected
@@ -569,6 +657,7 @@ class Telemetry:
             except Exception as exc:
                 _LOG.warning("telemetry: disconnect failed: %s", exc)
         self._local = None
+        self._file = None
         for remote in self._remotes:
             remote.stream = None
         for dropper in self._droppers:
@@ -588,58 +677,127 @@ class Telemetry:
     # -- background side ---------------------------------------------------------------------
 
     def _open(self) -> None:
-        """Open the always-on stream (file, served gRPC) and prepare the viewer connections."""
-        import rerun as rr
+        """Open the always-on streams (file, served gRPC) and prepare the viewer connections.
 
+        Each sink is opened on its own: with ``tolerant``, one that cannot be opened is logged,
+        named in :attr:`disabled_sinks` and left out, and the others go on.
+        """
         cfg = self._config
-        sinks: list[Any] = []
+        if not rerun_available():
+            raise RuntimeError(RERUN_MISSING)
         if cfg.save_path is not None:
-            try:
-                cfg.save_path.parent.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise RuntimeError(
-                    f"save_path: cannot create {cfg.save_path.parent}: {exc}"
-                ) from exc
-            sinks.append(rr.FileSink(cfg.save_path, write_footer=cfg.file_footer))
-            self.urls["file"] = str(cfg.save_path)
+            self._guard("save_path", self._open_file)
         if cfg.serve_web:
-            # rerun 0.41 does not report a gRPC port in use (its server thread just stops).
-            _check_bindable("grpc_port", cfg.grpc_port)
-            server = rr.GrpcServerSink(
-                port=cfg.grpc_port, server_memory_limit=cfg.server_memory_limit
-            )
-            sinks.append(server)
-            self.urls["grpc"] = server.uri.replace("://0.0.0.0:", "://127.0.0.1:")
-        if sinks:
-            self._local = self._new_stream(sinks, "save_path/serve_web")
-        if cfg.serve_web:
-            try:
-                rr.serve_web_viewer(
-                    web_port=cfg.web_port, open_browser=False, connect_to=self.urls["grpc"]
-                )
-            except Exception as exc:
-                raise RuntimeError(f"web_port: could not serve the web viewer: {exc}") from exc
-            self.urls["web"] = f"http://127.0.0.1:{cfg.web_port}/?url={self.urls['grpc']}"
+            self._guard("serve_web", self._open_server)
         if cfg.spawn:
-            try:
-                # A stream is needed only to call spawn; the viewer connection is gated below.
-                probe = rr.RecordingStream(APPLICATION_ID, recording_id=self._recording_id)
-                rr.spawn(
-                    port=cfg.spawn_port,
-                    connect=False,
-                    memory_limit=cfg.viewer_memory_limit,
-                    executable_path=_viewer_executable(),
-                    recording=probe,
-                )
-            except Exception as exc:
-                raise RuntimeError(f"spawn: could not start a rerun viewer: {exc}") from exc
-            url = f"rerun+http://127.0.0.1:{cfg.spawn_port}/proxy"
-            self._remotes.append(_Remote(url, "127.0.0.1", cfg.spawn_port))
-            self.urls["spawn"] = url
+            self._guard("spawn", self._spawn_viewer)
         if cfg.connect_url is not None:
             host, port = _host_port(cfg.connect_url)
             self._remotes.append(_Remote(cfg.connect_url, host, port))
         self._update_remotes(force=True)
+
+    def _guard(self, sink: str, open_sink: Callable[[], None]) -> None:
+        try:
+            open_sink()
+        except RuntimeError as exc:
+            if not self._tolerant:
+                raise
+            self.disabled_sinks[sink] = str(exc)
+            _LOG.error("telemetry: %s is off: %s", sink, exc)
+
+    def _open_file(self) -> None:
+        import rerun as rr
+
+        path = self._config.save_path
+        assert path is not None
+        if path.is_dir():
+            raise RuntimeError(f"save_path: {path} is a directory, not an .rrd file")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RuntimeError(f"save_path: cannot create {path.parent}: {exc}") from exc
+        if not os.access(path.parent, os.W_OK):
+            raise RuntimeError(f"save_path: {path.parent} is not writable")
+        sink = rr.FileSink(path, write_footer=self._config.file_footer)
+        self._file = self._new_stream([sink], "save_path")
+        self._file_has_records = False
+        self.urls["file"] = str(path)
+
+    def _open_server(self) -> None:
+        import rerun as rr
+
+        cfg = self._config
+        # rerun 0.41 does not report a gRPC port in use (its server thread just stops).
+        _check_bindable("grpc_port", cfg.grpc_port)
+        _check_bindable("web_port", cfg.web_port)
+        server = rr.GrpcServerSink(port=cfg.grpc_port, server_memory_limit=cfg.server_memory_limit)
+        self._local = self._new_stream([server], "serve_web")
+        self.urls["grpc"] = server.uri.replace("://0.0.0.0:", "://127.0.0.1:")
+        try:
+            rr.serve_web_viewer(
+                web_port=cfg.web_port, open_browser=False, connect_to=self.urls["grpc"]
+            )
+        except Exception as exc:
+            raise RuntimeError(f"web_port: could not serve the web viewer: {exc}") from exc
+        self.urls["web"] = f"http://127.0.0.1:{cfg.web_port}/?url={self.urls['grpc']}"
+
+    def _spawn_viewer(self) -> None:
+        import rerun as rr
+
+        cfg = self._config
+        try:
+            # A stream is needed only to call spawn; the viewer connection is gated below.
+            probe = rr.RecordingStream(APPLICATION_ID, recording_id=self._recording_id)
+            rr.spawn(
+                port=cfg.spawn_port,
+                connect=False,
+                memory_limit=cfg.viewer_memory_limit,
+                executable_path=_viewer_executable(),
+                recording=probe,
+            )
+        except Exception as exc:
+            raise RuntimeError(f"spawn: could not start a rerun viewer: {exc}") from exc
+        url = f"rerun+http://127.0.0.1:{cfg.spawn_port}/proxy"
+        self._remotes.append(_Remote(url, "127.0.0.1", cfg.spawn_port))
+        self.urls["spawn"] = url
+
+    def _rotate_file(self) -> None:
+        """Move a full ``.rrd`` file aside (``PATH.1`` …) and start a new one at ``PATH``."""
+        cfg = self._config
+        path = cfg.save_path
+        if self._file is None or path is None:
+            return
+        try:
+            size = path.stat().st_size
+        except OSError:
+            return
+        if size < cfg.save_max_bytes or not self._file_has_records:
+            return  # a new file holds the static data only: rotating it again gains nothing
+        old = self._file
+        self._file = None
+        try:
+            old.flush(timeout_sec=cfg.close_timeout_s)
+        except Exception as exc:
+            _LOG.warning("telemetry: flush before rotation did not complete: %s", exc)
+        _drop_stream(old)
+        try:
+            kept = cfg.save_files_kept
+            oldest = path.with_name(f"{path.name}.{kept - 1}")
+            if kept == 1:
+                path.unlink(missing_ok=True)
+            else:
+                oldest.unlink(missing_ok=True)
+                for i in range(kept - 2, 0, -1):
+                    older = path.with_name(f"{path.name}.{i}")
+                    if older.exists():
+                        older.replace(path.with_name(f"{path.name}.{i + 1}"))
+                path.replace(path.with_name(f"{path.name}.1"))
+            self._open_file()
+            self.rotations += 1
+        except (OSError, RuntimeError) as exc:
+            self._errors += 1
+            self.disabled_sinks["save_path"] = f"rotation failed: {exc}"
+            _LOG.error("telemetry: the .rrd file could not be rotated, recording stops: %s", exc)
 
     def _new_stream(self, sinks: list[Any], what: str) -> Any:
         import rerun as rr
@@ -761,6 +919,7 @@ class Telemetry:
                     self._update_remotes()
                 if items:
                     self._send(items)
+                self._rotate_file()
             except Exception as exc:
                 self._errors += 1
                 _LOG.warning("telemetry: a batch of %d items was not sent: %s", len(items), exc)
@@ -768,7 +927,11 @@ class Telemetry:
                 return
 
     def _streams(self) -> list[Any]:
-        return [s for s in (self._local, *(r.stream for r in self._remotes)) if s is not None]
+        return [
+            s
+            for s in (self._file, self._local, *(r.stream for r in self._remotes))
+            if s is not None
+        ]
 
     def _send(self, items: list[_Item]) -> None:
         records: list[tuple[TickRecord, int]] = []
@@ -788,6 +951,7 @@ class Telemetry:
         if not streams:
             return  # nobody listens (viewer not up, no file): drop without converting
         if records:
+            self._file_has_records = self._file is not None
             for path, indexes, columns in self._record_chunks(records):
                 for stream in streams:
                     stream.send_columns(path, indexes=indexes, columns=columns)

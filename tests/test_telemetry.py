@@ -383,7 +383,12 @@ def test_viewer_that_starts_later_gets_the_data_from_then_on(tmp_path: Path) -> 
     with Telemetry(cfg, SENSORS) as telemetry:
         for rec in records[:20]:
             telemetry.log(rec)
-        time.sleep(0.2)  # these 20 are drained while nobody listens: not kept for the viewer
+        # these 20 are drained while nobody listens: not kept for the viewer (wait for the
+        # drain itself, not for a time that a busy machine may not keep)
+        deadline = time.monotonic() + 30.0
+        while telemetry.written < 20 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert telemetry.written == 20
         assert telemetry.viewers_connected == 0
         server = subprocess.Popen(
             [rerun_cli, "--port", str(port), "--save", str(received)],
@@ -392,8 +397,8 @@ def test_viewer_that_starts_later_gets_the_data_from_then_on(tmp_path: Path) -> 
             env=env,
         )
         try:
-            _wait_for_port(port, 20.0)
-            deadline = time.monotonic() + 5.0
+            _wait_for_port(port, 60.0)
+            deadline = time.monotonic() + 30.0
             while telemetry.viewers_connected == 0 and time.monotonic() < deadline:
                 time.sleep(0.05)
             assert telemetry.viewers_connected == 1
@@ -403,7 +408,12 @@ def test_viewer_that_starts_later_gets_the_data_from_then_on(tmp_path: Path) -> 
         finally:
             time.sleep(0.5)
             server.send_signal(signal.SIGINT)
-            server.wait(timeout=20)
+            try:
+                server.wait(timeout=30)
+            finally:
+                if server.poll() is None:  # never leave the viewer running after the test
+                    server.kill()
+                    server.wait()
     data = read_rrd(received)
     assert data["/speed/estimate"]["tick"] == list(range(20, 40))
     np.testing.assert_array_equal(scalars(data["/alpha/used"]), [r.alpha for r in records[20:]])
@@ -431,3 +441,70 @@ def test_serve_web_on_a_port_in_use_raises_naming_it(tmp_path: Path) -> None:
         port = busy.getsockname()[1]
         with pytest.raises(RuntimeError, match="grpc_port"):
             Telemetry(TelemetryConfig(serve_web=True, grpc_port=port), SENSORS)
+
+
+def test_a_full_rrd_file_rotates_and_at_most_the_kept_files_remain(tmp_path: Path) -> None:
+    """issue 13: the .rrd sink had no size cap (≈ 780 MB an hour at 100 Hz)."""
+    path = tmp_path / "drive.rrd"
+    cfg = TelemetryConfig(
+        save_path=path, flush_period_s=0.02, save_max_bytes=150_000, save_files_kept=3
+    )
+    records = cruise_attack(3000, seed=5)
+    with Telemetry(cfg, SENSORS, u_limits=(-1.0, 5.0), eta=1.0) as telemetry:
+        for start in range(0, len(records), 100):
+            for rec in records[start : start + 100]:
+                telemetry.log(rec)
+            deadline = time.monotonic() + 5.0
+            while telemetry.written < start + 100 and time.monotonic() < deadline:
+                time.sleep(0.01)
+        rotations = telemetry.rotations
+        telemetry.close()
+    assert rotations >= 5, "3000 ticks (≈ 1 kB each) are many times 150 kB"
+    files = sorted(p.name for p in tmp_path.iterdir())
+    assert files == ["drive.rrd", "drive.rrd.1", "drive.rrd.2"]
+    ticks: list[int] = []
+    for name in ("drive.rrd.2", "drive.rrd.1", "drive.rrd"):
+        data = read_rrd(tmp_path / name)  # each file reads on its own, static data included
+        ticks.extend(data.get("/speed/estimate", {}).get("tick", []))  # new: may be empty
+    assert ticks == list(range(ticks[0], 3000)), "the kept files hold the last ticks, in order"
+    assert 0 < ticks[0] < 3000 - 200
+    # one check per flush period: a file overshoots the cap by at most a batch of records
+    for name in files:
+        assert (tmp_path / name).stat().st_size < 150_000 + 120_000
+
+
+def test_a_sink_that_cannot_open_is_left_out_when_tolerant(tmp_path: Path) -> None:
+    """issue 13: a port in use stopped the daemon from starting."""
+    with socket.socket() as busy:
+        busy.bind(("0.0.0.0", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        cfg = TelemetryConfig(
+            serve_web=True, grpc_port=port, save_path=tmp_path / "t.rrd", flush_period_s=0.05
+        )
+        with pytest.raises(RuntimeError, match="grpc_port"):
+            Telemetry(cfg, SENSORS)
+        with Telemetry(cfg, SENSORS, tolerant=True) as telemetry:
+            assert set(telemetry.disabled_sinks) == {"serve_web"}
+            assert "grpc_port" in telemetry.disabled_sinks["serve_web"]
+            assert telemetry.enabled
+            for rec in cruise_attack(20, seed=1):
+                telemetry.log(rec)
+    assert read_rrd(tmp_path / "t.rrd")["/speed/estimate"]["tick"] == list(range(20))
+
+
+def test_without_rerun_a_tolerant_telemetry_is_off_and_says_how_to_install(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    import rpic_can.telemetry as telemetry_module
+
+    monkeypatch.setattr(telemetry_module, "rerun_available", lambda: False)
+    cfg = TelemetryConfig(save_path=tmp_path / "t.rrd")
+    with pytest.raises(RuntimeError, match=r"pip install 'rpic_can\[telemetry\]'"):
+        Telemetry(cfg, SENSORS)
+    telemetry = Telemetry(cfg, SENSORS, tolerant=True)
+    assert not telemetry.enabled
+    assert "rpic_can[telemetry]" in telemetry.disabled_sinks["telemetry"]
+    telemetry.log(cruise_attack(1, seed=1)[0])  # a no-op, never an error
+    telemetry.close()
+    assert telemetry_module.sink_problems(cfg) == {"telemetry": telemetry_module.RERUN_MISSING}
