@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -55,6 +56,67 @@ def setup() -> None:
     STAMP.write_text(wanted + "\n")
 
 
+SYSTEM_DEPS_SCRIPTS = (ROOT / ".ci" / "install-system-deps", ROOT / ".ci" / "install-vm-deps")
+"""The scripts that install the Debian packages the tests need; their ``packages=(...)`` lines
+are the one list of them."""
+
+
+def system_packages() -> list[str]:
+    """The Debian packages the test suite needs, read from :data:`SYSTEM_DEPS_SCRIPTS`."""
+    wanted: list[str] = []
+    for script in SYSTEM_DEPS_SCRIPTS:
+        match = re.search(r"^packages=\(([^)]*)\)", script.read_text(), re.MULTILINE)
+        if match is None:
+            sys.exit(f"{script}: no packages=(...) line")
+        wanted += [p for p in match.group(1).split() if p not in wanted]
+    return wanted
+
+
+def missing_packages(packages: list[str]) -> list[str]:
+    """Those of ``packages`` dpkg does not list as installed (all of them without dpkg)."""
+    if shutil.which("dpkg-query") is None:
+        return list(packages)
+    missing = []
+    for package in packages:
+        proc = subprocess.run(
+            ["dpkg-query", "-W", "-f=${Status}", package], capture_output=True, text=True
+        )
+        if "install ok installed" not in proc.stdout:
+            missing.append(package)
+    return missing
+
+
+def ensure_system_packages() -> bool:
+    """Install the missing system packages as root with apt (the .ci scripts), else say the
+    exact command that does; True when everything the tests need is installed."""
+    missing = missing_packages(system_packages())
+    if not missing:
+        return True
+    can_install = os.geteuid() == 0 and shutil.which("apt-get") is not None
+    if can_install:
+        print(f"installing the system packages the tests need: {' '.join(missing)}", flush=True)
+        for script in SYSTEM_DEPS_SCRIPTS:
+            if _run("bash", script) != 0:
+                name = script.relative_to(ROOT)
+                print(f"{name} failed: see apt's message above", file=sys.stderr)
+                return False
+        return not missing_packages(missing)
+    line = f"sudo apt-get install -y --no-install-recommends {' '.join(missing)}"
+    if shutil.which("apt-get") is None:
+        print(
+            f"the tests need these Debian/Ubuntu packages (or your system's equivalents), "
+            f"which are not installed: {' '.join(missing)}",
+            file=sys.stderr,
+        )
+    else:
+        print(
+            f"the tests need system packages that are not installed; install them with:\n"
+            f"    {line}\nthen run python3 dev.py test again",
+            file=sys.stderr,
+        )
+    return False
+
+
 def test(args: list[str]) -> int:
     """ruff, mypy, the host pytest suite, then the vcan suite (in a VM if the host has no vcan0).
 
@@ -63,6 +125,8 @@ def test(args: list[str]) -> int:
     must run and pass. pytest's "no tests collected" (5) fails either part. Extra arguments go
     to the host pytest only.
     """
+    if not ensure_system_packages():
+        return 1
     setup()
     for check in (
         (BIN / "ruff", "check", "."),

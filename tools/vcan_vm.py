@@ -173,7 +173,12 @@ def _require_tool(name: str, package: str) -> str:
 
 
 def _run_checked(cmd: Sequence[str], cwd: Path | None = None) -> str:
-    proc = subprocess.run(list(cmd), cwd=cwd, capture_output=True, text=True, check=False)
+    try:
+        proc = subprocess.run(list(cmd), cwd=cwd, capture_output=True, text=True, check=False)
+    except FileNotFoundError:
+        raise VmError(
+            f"'{cmd[0]}' not found on PATH; run .ci/install-vm-deps", EXIT_ASSETS
+        ) from None
     if proc.returncode != 0:
         raise VmError(
             f"'{' '.join(cmd)}' failed with exit code {proc.returncode}: "
@@ -295,7 +300,8 @@ def host_setup_vcan(channel: str) -> bool:
         return True
     if shutil.which("ip") is None:
         return False
-    subprocess.run(["modprobe", "vcan"], capture_output=True, check=False)
+    if shutil.which("modprobe") is not None:  # absent on a minimal machine: try ip alone
+        subprocess.run(["modprobe", "vcan"], capture_output=True, check=False)
     if not (Path("/sys/class/net") / channel).exists():
         subprocess.run(
             ["ip", "link", "add", "dev", channel, "type", "vcan"], capture_output=True, check=False
