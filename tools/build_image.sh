@@ -12,6 +12,13 @@ tag="${1:-localhost/rpic-can:latest}"
 base="localhost/python-base:bookworm"
 ulimits=(--ulimit nofile=1024:1024 --ulimit nproc=1024:1024)
 
+for tool in podman debootstrap; do
+    if ! command -v "$tool" >/dev/null 2>&1; then
+        echo "build_image.sh: '$tool' not found; install it with: sudo apt-get install -y podman runc debootstrap (or run .ci/install-system-deps as root)" >&2
+        exit 2
+    fi
+done
+
 if ! podman image exists "$base"; then
     root="$(mktemp -d /tmp/rpic-base.XXXXXX)"
     trap 'rm -rf "$root"' EXIT
