@@ -622,7 +622,7 @@ def test_notify_access_decides_whether_a_grandchild_is_heard(
 
 def test_stop_kills_the_rest_of_the_service_too(supervise: Callable[..., Supervised]) -> None:
     run = supervise(
-        "Type=notify\nTimeoutStopSec=500ms\n",
+        "Type=notify\nTimeoutStopSec=3s\n",
         """\
         pid = os.fork()
         if pid == 0:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 import signal
 import subprocess
 import sys
@@ -209,6 +210,36 @@ def timeline(
         speed = f"{min(speeds):.2f}..{max(speeds):.2f}" if speeds else "-"
         out.append(f"{second:4d} {states:6s} {masks} {speed}")
     return "\n".join(out)
+
+
+STARVED_SHARE = 0.01
+"""A daemon that skipped more than this share of its deadlines was starved by its machine."""
+
+
+def starvation(log: str) -> str | None:
+    """Why the daemon's own records say the VM starved it, or None: deadlines it skipped
+    (overruns, from its "stopped after N ticks, M overruns" lines) beyond STARVED_SHARE, or a
+    LOOP_OVERRUN fault."""
+    counts = [(int(t), int(o)) for t, o in re.findall(r"after (\d+) ticks, (\d+) overruns", log)]
+    ticks, overruns = sum(t for t, _ in counts), sum(o for _, o in counts)
+    reasons = []
+    if overruns > STARVED_SHARE * (ticks + overruns):
+        reasons.append(f"the daemon skipped {overruns} of {ticks + overruns} deadlines")
+    if "loop_overrun" in log:
+        reasons.append("a tick started so late that LOOP_OVERRUN latched")
+    return "; ".join(reasons) or None
+
+
+def assert_not_starved(log: str) -> None:
+    """Fail first, and say so, when the VM did not give the daemon its deadlines: the drive's
+    tracking, envelope and frame timing cannot be judged then (a loaded host starves the
+    emulated CPU), and an error about them would blame the controller."""
+    why = starvation(log)
+    if why is not None:
+        pytest.fail(
+            f"the VM was starved, not the controller at fault: {why} (counted from the "
+            f"daemon's own loop records); run the vcan suite on a less loaded host\n{log}"
+        )
 
 
 def assert_holds(speeds: list[float], set_speed: float, why: str) -> None:

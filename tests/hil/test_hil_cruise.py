@@ -21,6 +21,7 @@ from hil.harness import (
     TRACK_MAX_MPS,
     TRACK_RMS_MPS,
     Process,
+    assert_not_starved,
     kill_leftovers,
     read_truth,
     replay_journal,
@@ -120,6 +121,7 @@ def test_cruise_on_a_real_bus_with_separate_processes(
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(daemon.lines)
     assert daemon_rc == 0, log
+    assert_not_starved(log)
     assert "STANDBY -> ENGAGED (engage)" in log, log
 
     codec = Codec()
@@ -156,7 +158,7 @@ def test_cruise_on_a_real_bus_with_separate_processes(
     skipped = sum(b - a - 1 for a, b in itertools.pairwise(ks))
     over = sorted(gaps)[-5:]
     print(f"cruise: {len(gaps)} gaps, largest {[round(g, 3) for g in over]} s; skipped {skipped}")
-    assert skipped == 0, f"the daemon skipped {skipped} deadlines"
+    assert skipped == 0, f"the VM was starved: the daemon skipped {skipped} deadlines"
     assert max(gaps) < 2 * TICK_S, f"gaps over two periods: {[g for g in gaps if g >= 2 * TICK_S]}"
 
     # The status frame reports engaged with all five sensors trusted at times.

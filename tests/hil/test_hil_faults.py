@@ -19,6 +19,7 @@ from hil.harness import (
     TICK_S,
     Process,
     assert_holds,
+    assert_not_starved,
     kill_leftovers,
     read_truth,
     replay_journal,
@@ -84,6 +85,7 @@ def test_compromised_wheel_bad_crc_frames_and_a_killed_vehicle_ecu(
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(daemon.lines)
     assert daemon_rc == 0, log
+    assert_not_starved(log)
 
     codec = Codec()
     torque_id = codec.spec("TORQUE_REQUEST").frame_id
@@ -178,6 +180,7 @@ def test_gnss_ramp_stopped_sensors_and_brake_on_a_real_bus(
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(daemon.lines)
     assert daemon_rc == 0, log
+    assert_not_starved(log)
 
     codec = Codec()
     ids = {name: codec.spec(name).frame_id for name in codec_names()}
