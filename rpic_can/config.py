@@ -232,6 +232,14 @@ class ControllerConfig(_Section):
     )
     rcond: float = Field(1e-9, gt=0, lt=1)
 
+    @field_validator("max_condition", mode="before")
+    @classmethod
+    def _infinity_as_written(cls, value: Any) -> Any:
+        # strict JSON (the journal's header) writes inf as "Infinity"; TOML writes inf
+        if isinstance(value, str) and value in ("Infinity", "inf", "+inf"):
+            return float("inf")
+        return value
+
     @model_validator(mode="after")
     def _ranges(self) -> ControllerConfig:
         if self.mass_min_kg >= self.mass_max_kg:
