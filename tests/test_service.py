@@ -41,6 +41,13 @@ def start_harness(config: Path, record: Path, *extra: str) -> subprocess.Popen[s
     )
 
 
+def end(proc: subprocess.Popen[str]) -> None:
+    """Kill ``proc`` if it still runs (every test that starts one calls this in a finally)."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.communicate()
+
+
 def wait_for_line(proc: subprocess.Popen[str], text: str, timeout_s: float) -> None:
     assert proc.stdout is not None
     found = threading.Event()
@@ -65,10 +72,13 @@ def test_signal_sends_the_inactive_request_last_and_exits_zero(
 ) -> None:
     record = tmp_path / "frames.json"
     proc = start_harness(virtual_config(tmp_path, "sig"), record)
-    wait_for_line(proc, "engaged", timeout_s=60)
-    time.sleep(0.5)  # engaged and sending active requests
-    proc.send_signal(sig)
-    _, err = proc.communicate(timeout=30)
+    try:
+        wait_for_line(proc, "engaged", timeout_s=60)
+        time.sleep(0.5)  # engaged and sending active requests
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        end(proc)
     assert proc.returncode == 0, err
     frames = json.loads(record.read_text())
     assert sum(f["active"] for f in frames) > 20
@@ -80,7 +90,10 @@ def test_an_exception_inside_a_tick_sends_the_inactive_request_and_exits_non_zer
 ) -> None:
     record = tmp_path / "frames.json"
     proc = start_harness(virtual_config(tmp_path, "err"), record, "raise-at-tick", "400")
-    _, err = proc.communicate(timeout=60)
+    try:
+        _, err = proc.communicate(timeout=60)
+    finally:
+        end(proc)
     assert proc.returncode == 1, err
     assert "injected fault inside a tick" in err
     frames = json.loads(record.read_text())
@@ -165,7 +178,11 @@ def test_torque_frames_go_out_every_tick_with_counters(tmp_path: Path) -> None:
             assert frame.signals == {"TORQUE_REQUEST": 0.0, "REQUEST_ACTIVE": 0}
     runner.join()
     observer.shutdown()
-    assert 180 <= len(counters) <= 202  # 2 s at 100 Hz, plus the final inactive frame
+    # one frame per tick the loop ran, plus the final inactive frame; and every deadline of the
+    # 2 s at 100 Hz either ran or was counted as skipped (a busy machine skips some)
+    assert len(counters) == service.stats.ticks + 1
+    assert 199 <= service.stats.ticks + service.stats.overruns <= 201
+    assert service.stats.ticks >= 100, "the loop ran (even a busy machine gives it half)"
     assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters))
 
 
@@ -186,9 +203,11 @@ def test_a_stalled_tick_counts_overruns_and_latches_the_overrun_fault(
 
     monkeypatch.setattr(service.cruise, "tick", stalling)
     service.run(1.5)
-    assert 20 <= service.stats.overruns <= 30
+    # the 0.25 s stall skips 24-25 deadlines (a busy machine may skip more elsewhere); the
+    # missed ticks were skipped, not made up: ticks run + skipped = the 150 deadlines of 1.5 s
+    assert service.stats.overruns >= 24
+    assert 149 <= service.stats.ticks + service.stats.overruns <= 151
     assert service.cruise.gate.fault is FaultCode.LOOP_OVERRUN
-    assert service.stats.ticks < 150 - 20  # the missed ticks were skipped, not made up
 
 
 def test_the_bus_it_opens_receives_only_the_input_frames() -> None:

@@ -1,0 +1,279 @@
+"""issue 13: the daemon on a bad day — stop signals, a full disk, a port in use, a broken
+start, and a log that journald files at the right priority."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from rpic_can import cli
+from rpic_can.codec import Codec
+from rpic_can.config import parse_config
+from rpic_can.safety import FaultCode
+from rpic_can.sdnotify import Notifier
+from rpic_can.service import CruiseService
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+from test_service import end, start_harness, virtual_config, wait_for_line  # noqa: E402
+
+
+def _channel(name: str) -> str:
+    return f"{name}-{os.getpid()}-{time.monotonic_ns()}"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGQUIT])
+def test_hangup_and_quit_stop_on_the_inactive_request(tmp_path: Path, sig: signal.Signals) -> None:
+    """SIGHUP and SIGQUIT killed the daemon without its final inactive request."""
+    record = tmp_path / "frames.json"
+    proc = start_harness(virtual_config(tmp_path, "hup"), record)
+    try:
+        wait_for_line(proc, "engaged", timeout_s=60)
+        time.sleep(0.5)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        end(proc)
+    assert proc.returncode == 0, err
+    frames = json.loads(record.read_text())
+    assert sum(f["active"] for f in frames) > 20
+    assert frames[-1] == {"active": 0, "torque": 0.0}
+
+
+def test_a_fault_forced_by_the_loop_is_logged_and_sent_to_telemetry(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """LOOP_OVERRUN (forced by the loop, not the gate) had no log line: only 'FAULT -> ...'."""
+    config = parse_config({"bus": {"interface": "virtual", "channel": _channel("forced")}})
+    service = CruiseService(config, notifier=Notifier({}))
+    events: list[tuple[str, str]] = []
+    monkeypatch.setattr(
+        service.telemetry,
+        "event",
+        lambda tick, time_s, text, level="info": events.append((text, level)),
+    )
+    original = service.cruise.tick
+
+    def stalling(snapshot: object) -> object:
+        result = original(snapshot)  # type: ignore[arg-type]
+        if result.tick == 20:
+            time.sleep(0.25)  # longer than loop.overrun_fault_s (0.1 s)
+        return result
+
+    monkeypatch.setattr(service.cruise, "tick", stalling)
+    with caplog.at_level(logging.INFO, logger="rpic_can.service"):
+        service.run(0.6)
+    assert service.cruise.gate.fault is FaultCode.LOOP_OVERRUN
+    errors = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
+    assert any("-> FAULT: loop_overrun" in m and "ms late" in m for m in errors), errors
+    assert any("loop_overrun" in text and level == "error" for text, level in events), events
+
+
+def test_a_telemetry_port_in_use_never_keeps_the_controller_from_starting(
+    tmp_path: Path,
+) -> None:
+    with socket.socket() as busy:
+        busy.bind(("0.0.0.0", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        config = parse_config(
+            {
+                "bus": {"interface": "virtual", "channel": _channel("port")},
+                "telemetry": {
+                    "serve_web": True,
+                    "grpc_port": port,
+                    "save_path": str(tmp_path / "t.rrd"),
+                },
+            }
+        )
+        service = CruiseService(config, notifier=Notifier({}))
+        service.run(0.3)
+    assert "serve_web" in service.telemetry.disabled_sinks
+    assert service.stats.ticks + service.stats.overruns >= 25
+    assert (tmp_path / "t.rrd").stat().st_size > 0, "the other sink went on"
+
+
+def test_a_failing_start_is_logged_and_ends_on_the_inactive_request(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """`run` exited 1 printing nothing (systemd would restart it in a silent loop)."""
+    channel = _channel("start")
+    config = parse_config({"bus": {"interface": "virtual", "channel": channel}})
+    observer = can.Bus(interface="virtual", channel=channel)
+    try:
+        service = CruiseService(config, notifier=Notifier({}))
+
+        def broken() -> None:
+            raise FloatingPointError("made-up start-up failure")
+
+        monkeypatch.setattr(service.cruise, "warm_up", broken)
+        with (
+            caplog.at_level(logging.ERROR, logger="rpic_can.service"),
+            pytest.raises(FloatingPointError),
+        ):
+            service.run(1.0)
+        messages = [r.getMessage() for r in caplog.records]
+        assert any("cannot start the control loop" in m for m in messages), messages
+        torque_id = Codec().spec("TORQUE_REQUEST").frame_id
+        sent = []
+        while (msg := observer.recv(timeout=0.2)) is not None:
+            if msg.arbitration_id == torque_id:
+                sent.append(Codec().decode(torque_id, bytes(msg.data)).signals)
+        assert sent and sent[-1] == {"TORQUE_REQUEST": 0.0, "REQUEST_ACTIVE": 0}
+    finally:
+        observer.shutdown()
+
+
+_FULL_DISK = textwrap.dedent(
+    """
+    import json, logging, resource, signal, sys
+    from rpic_can.config import parse_config
+    from rpic_can.sdnotify import Notifier
+    from rpic_can.service import CruiseService
+
+    logging.basicConfig(level=logging.INFO)
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write beyond the limit fails (EFBIG)
+    limit = int(sys.argv[2])
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    out = sys.argv[1]
+    config = parse_config({
+        "bus": {"interface": "virtual", "channel": "fulldisk"},
+        "telemetry": {"save_path": out + "/t.rrd"},
+        "journal": {"path": out + "/journal.jsonl", "flush_interval_s": 0.1},
+    })
+    service = CruiseService(config, notifier=Notifier({}))
+    service.run(3.0)
+    print(json.dumps({"ticks": service.stats.ticks, "overruns": service.stats.overruns}))
+    """
+)
+
+
+def test_a_full_disk_never_stops_the_loop(tmp_path: Path) -> None:
+    """Both file sinks (the .rrd and the journal) hit a 50 kB file-size limit — a full disk as
+    the process sees it — within the drive; the loop keeps its 100 Hz to the end."""
+    limit = 50_000
+    proc = subprocess.run(
+        [sys.executable, "-c", _FULL_DISK, str(tmp_path), str(limit)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    figures = json.loads(proc.stdout.strip().splitlines()[-1])
+    # every deadline of the 3 s drive was either run or counted as overrun: nothing stopped it
+    assert figures["ticks"] + figures["overruns"] >= 295, figures
+    assert "stopped after" in proc.stderr
+    sizes = {p.name: p.stat().st_size for p in tmp_path.iterdir()}
+    assert sizes["journal.jsonl"] <= limit, sizes
+    assert sizes["t.rrd"] <= limit, sizes
+    assert min(sizes["journal.jsonl"], sizes["t.rrd"]) >= limit * 0.9, (
+        f"the test needs both sinks to reach the limit: {sizes}"
+    )
+    assert "journal off, the service goes on" in proc.stderr
+
+
+def test_under_journald_every_line_carries_its_syslog_priority(tmp_path: Path) -> None:
+    """journald filed the daemon's errors as info: no <N> prefixes."""
+    config = virtual_config(tmp_path, "journald")
+    log = tmp_path / "stderr.log"
+    with log.open("w") as err:
+        info = os.fstat(err.fileno())
+        env = {**os.environ, "JOURNAL_STREAM": f"{info.st_dev}:{info.st_ino}"}
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "rpic_can.cli",
+                "run",
+                "--config",
+                str(config),
+                "--duration",
+                "0.3",
+            ],
+            stderr=err,
+            env=env,
+            timeout=60,
+            cwd=ROOT,
+        )
+    assert proc.returncode == 0
+    lines = log.read_text().splitlines()
+    assert lines and all(
+        line.startswith(("<6>INFO", "<7>DEBUG", "<4>WARNING")) for line in lines
+    ), lines
+    # nothing was received: the verdict line says so instead of ending in nothing
+    assert "<6>INFO rpic_can.service: received frames by verdict: none received" in lines
+
+
+def test_without_journald_lines_have_no_prefix(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rpic_can.cli",
+            "run",
+            "--config",
+            str(virtual_config(tmp_path, "plain")),
+            "--duration",
+            "0.2",
+        ],
+        capture_output=True,
+        text=True,
+        env={k: v for k, v in os.environ.items() if k != "JOURNAL_STREAM"},
+        timeout=60,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.splitlines()[0].startswith("INFO rpic_can.service: running on")
+
+
+def test_check_config_makes_the_start_up_checks_that_need_no_bus(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """check-config said ok to files that `run` refused or ran without their telemetry."""
+    import rpic_can.telemetry as telemetry_module
+
+    with socket.socket() as busy:
+        busy.bind(("0.0.0.0", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        path = tmp_path / "c.toml"
+        path.write_text(
+            f'[telemetry]\nserve_web = true\ngrpc_port = {port}\n[journal]\npath = "{tmp_path}"\n'
+        )
+        assert cli.main(["check-config", str(path)]) == 0
+    out, err = capsys.readouterr()
+    assert "2 warning(s)" in out
+    assert f"cannot serve on port {port}" in err
+    assert "journal:" in err and "is a directory" in err
+    monkeypatch.setattr(telemetry_module, "rerun_available", lambda: False)
+    saving = tmp_path / "s.toml"
+    saving.write_text(f'[telemetry]\nsave_path = "{tmp_path}/x.rrd"\n')
+    assert cli.main(["check-config", str(saving)]) == 0
+    _, err = capsys.readouterr()
+    assert "pip install 'rpic_can[telemetry]'" in err
+
+
+def test_version() -> None:
+    from rpic_can import __version__
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "rpic_can.cli", "--version"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0
+    assert proc.stdout.strip() == f"rpic-can {__version__}"
