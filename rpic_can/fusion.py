@@ -13,11 +13,15 @@ subset with the smallest score (ties go to the larger subset) and estimates
 
 Every subset is evaluated at once through a fixed 0/1 subset matrix ``B`` (one row per
 candidate), cached per ``(N, M)``: ``B @ [y², c·y, c²]`` gives all sums in one product.
+The number of candidates grows exponentially with ``N`` (about ``2^(N−1)`` for the largest
+``M``), so the functions refuse more than :data:`MAX_CANDIDATES` of them (with the largest
+``M``: up to 17 sensors; the project uses 5) before allocating anything.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Literal
@@ -30,8 +34,14 @@ FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 Policy = Literal["paper", "chi2"]
 
+#: Most candidate subsets the fusion enumerates (``2**16``: 17 sensors with the largest ``M``;
+#: the subset tables then take about 10 MB). More would cost memory and time exponentially.
+MAX_CANDIDATES = 65_536
+
 __all__ = [
+    "MAX_CANDIDATES",
     "FusionResult",
+    "candidate_count",
     "candidate_subsets",
     "fuse",
     "max_corrupted",
@@ -82,18 +92,70 @@ def max_corrupted(n: int) -> int:
     return n // 2 - 1 if n % 2 == 0 else (n - 1) // 2
 
 
-@lru_cache(maxsize=128)
+def _check_count(name: str, value: object) -> int:
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise TypeError(f"{name}: expected an int, got {value!r} ({type(value).__name__})")
+    return int(value)
+
+
+def candidate_count(n: int, m: int) -> int:
+    """Number of subsets of ``n`` sensors with at least ``n − m`` members: ``Σ_{j≤m} C(n, j)``.
+
+    Raises:
+        TypeError: if ``n`` or ``m`` is not an int (a bool is refused).
+        ValueError: if ``n < 1`` or ``m`` is outside ``[0, n − 1]``.
+    """
+    n = _check_count("n", n)
+    m = _check_count("m", m)
+    if n < 1:
+        raise ValueError(f"n: need at least one sensor, got {n}")
+    if not 0 <= m < n:
+        raise ValueError(f"m: must be in [0, {n - 1}] for n={n}, got {m}")
+    return sum(math.comb(n, j) for j in range(m + 1))
+
+
+def _check_enumerable(name: str, n: int, m: int) -> None:
+    """Refuse (ValueError naming ``name``) more than :data:`MAX_CANDIDATES` candidates."""
+    # Counted term by term so that a huge n does not cost a huge sum before the refusal.
+    total, term = 0, 1
+    for j in range(m + 1):
+        if j:
+            term = term * (n - j + 1) // j  # C(n, j)
+        total += term
+        if total > MAX_CANDIDATES:
+            # The exact count is cheap for any n a caller plausibly meant.
+            count = f"{candidate_count(n, m)} candidate subsets, more" if n <= 64 else "more"
+            raise ValueError(
+                f"{name}: {n} sensors with up to {m} corrupted give {count} than the limit of "
+                f"{MAX_CANDIDATES} candidate subsets (MAX_CANDIDATES); use fewer sensors or a "
+                "smaller max_corrupted"
+            )
+
+
 def candidate_subsets(n: int, m: int) -> BoolArray:
     """All subsets of ``range(n)`` with at least ``n − m`` members, as a read-only bool matrix.
 
     One row per subset; rows are ordered from the largest subset to the smallest, and
     lexicographically within a size, so that ``argmin`` over the rows resolves exact ties
     in favour of the larger subset (the paper's rule) and deterministically otherwise.
+
+    Raises:
+        TypeError: if ``n`` or ``m`` is not an int (a bool is refused).
+        ValueError: if ``n < 1``, ``m`` is outside ``[0, n − 1]``, or there would be more than
+            :data:`MAX_CANDIDATES` rows (checked before anything is allocated).
     """
+    n = _check_count("n", n)
+    m = _check_count("m", m)
     if n < 1:
         raise ValueError(f"n: need at least one sensor, got {n}")
     if not 0 <= m < n:
         raise ValueError(f"m: must be in [0, {n - 1}] for n={n}, got {m}")
+    _check_enumerable("n", n, m)
+    return _candidate_subsets(n, m)
+
+
+@lru_cache(maxsize=128)
+def _candidate_subsets(n: int, m: int) -> BoolArray:
     rows: list[list[bool]] = []
     for size in range(n, n - m - 1, -1):
         for members in itertools.combinations(range(n), size):
@@ -109,7 +171,8 @@ def candidate_subsets(n: int, m: int) -> BoolArray:
 @lru_cache(maxsize=128)
 def _subset_tables(n: int, m: int) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Float subset matrix, degrees of freedom per row, and the score denominators."""
-    b = candidate_subsets(n, m).astype(np.float64)
+    _check_enumerable("y", n, m)  # (a refusal is not cached: it is raised on every call)
+    b = _candidate_subsets(n, m).astype(np.float64)
     dof = b.sum(axis=1) - 1.0
     # A single sensor (dof 0) fits trivially: its statistic is exactly 0, and its score is
     # defined as 0 (nothing is left to test), avoiding 0/0.
@@ -132,16 +195,54 @@ def _chi2_thresholds(n: int, m: int, significance: float) -> FloatArray:
     return out
 
 
-def _as_vector(name: str, value: npt.ArrayLike) -> FloatArray:
-    arr = np.asarray(value, dtype=np.float64)
+def _as_floats(name: str, value: npt.ArrayLike) -> FloatArray:
+    """``value`` as a float64 array; ValueError naming ``name`` unless it holds real numbers."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError) as error:  # e.g. a ragged nested sequence
+        raise ValueError(
+            f"{name}: expected real numbers, got {type(value).__name__} ({error})"
+        ) from None
+    if raw.dtype.kind in "iuf":
+        return raw.astype(np.float64, copy=False)
+    if raw.dtype.kind == "O":  # e.g. Decimal or Fraction objects
+        try:
+            return raw.astype(np.float64)
+        except (TypeError, ValueError):
+            pass
+    raise ValueError(f"{name}: expected real numbers, got an array of dtype {raw.dtype}")
+
+
+def _vector_and_peak(name: str, value: npt.ArrayLike) -> tuple[FloatArray, float]:
+    """A non-empty, finite 1-D float64 vector and its largest magnitude."""
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        arr: FloatArray = value  # the common case, kept cheap: the fusion runs every tick
+    else:
+        arr = _as_floats(name, value)
     if arr.ndim != 1:
         raise ValueError(f"{name}: expected a 1-D array, got shape {arr.shape}")
     if arr.size == 0:
         raise ValueError(f"{name}: expected at least one sensor, got an empty array")
-    if not np.isfinite(arr).all():
+    peak = float(np.abs(arr).max())  # NaN if any is NaN
+    if not math.isfinite(peak):
         bad = np.flatnonzero(~np.isfinite(arr)).tolist()
         raise ValueError(f"{name}: must be finite, got NaN/inf at index {bad}")
-    return arr
+    return arr, peak
+
+
+def _as_vector(name: str, value: npt.ArrayLike) -> FloatArray:
+    return _vector_and_peak(name, value)[0]
+
+
+def _per_sensor(name: str, value: npt.ArrayLike, n: int) -> FloatArray:
+    """A scalar or one value per sensor, as a length-``n`` vector (ValueError naming shapes)."""
+    arr = _as_floats(name, value)
+    if arr.shape not in ((), (1,), (n,)):
+        raise ValueError(
+            f"{name}: shape {arr.shape} does not match z's shape ({n},); expected a scalar "
+            "or one value per sensor"
+        )
+    return _as_vector(name, np.broadcast_to(arr, (n,)).astype(np.float64))
 
 
 def whiten(
@@ -158,17 +259,25 @@ def whiten(
 
     Returns:
         ``(y, c)`` with ``y_i = z_i / std_i`` and ``c_i = g_i / std_i`` (unit noise).
+
+    Raises:
+        ValueError: naming the argument: not real numbers, NaN/inf, ``z`` not a non-empty 1-D
+            array, ``gain``/``std`` neither a scalar nor of ``z``'s shape, ``std <= 0``, or
+            ``std`` so small that a quotient overflows.
     """
     z_arr = _as_vector("z", z)
     n = z_arr.size
-    gain_arr = np.broadcast_to(np.asarray(gain, dtype=np.float64), (n,)).astype(np.float64)
-    std_arr = np.broadcast_to(np.asarray(std, dtype=np.float64), (n,)).astype(np.float64)
-    _as_vector("gain", gain_arr)
-    _as_vector("std", std_arr)
+    gain_arr = _per_sensor("gain", gain, n)
+    std_arr = _per_sensor("std", std, n)
     if np.any(std_arr <= 0):
         bad = np.flatnonzero(std_arr <= 0).tolist()
         raise ValueError(f"std: noise standard deviation must be > 0, got {std_arr[bad]} at {bad}")
-    return z_arr / std_arr, gain_arr / std_arr
+    with np.errstate(over="ignore"):
+        y, c = z_arr / std_arr, gain_arr / std_arr
+    if not (np.isfinite(y).all() and np.isfinite(c).all()):
+        bad = np.flatnonzero(~(np.isfinite(y) & np.isfinite(c))).tolist()
+        raise ValueError(f"std: too small at index {bad}, z/std or gain/std overflows float64")
+    return y, c
 
 
 def fuse(
@@ -195,30 +304,58 @@ def fuse(
         The :class:`FusionResult` for the trusted subset.
 
     Raises:
-        ValueError: if an argument is malformed; the message names it.
+        TypeError: if ``max_corrupted`` is neither None nor an int (a bool is refused), or
+            ``significance`` is not a real number.
+        ValueError: if an argument is malformed (the message names it): ``y``/``c`` not real,
+            finite, non-empty 1-D arrays of one length, all gains zero, values so large that
+            their sums of squares would overflow, ``max_corrupted`` outside
+            ``[0, max_corrupted(N)]``, more than :data:`MAX_CANDIDATES` candidate subsets, an
+            unknown ``policy`` or ``significance`` outside (0, 1).
     """
-    y_arr = _as_vector("y", y)
-    c_arr = _as_vector("c", c)
+    y_arr, y_peak = _vector_and_peak("y", y)
+    c_arr, c_peak = _vector_and_peak("c", c)
     n = y_arr.size
     if c_arr.size != n:
         raise ValueError(f"c: length {c_arr.size} does not match y's length {n}")
+    # Every sum below is at most n·peak² (and (Σ c y)² at most n²·y_peak²·c_peak²): keep them
+    # finite, or the statistic silently turns into NaN or 0.
+    y_bound, c_bound = n * y_peak * y_peak, n * c_peak * c_peak
+    if not math.isfinite(y_bound * c_bound):
+        name = "y" if not math.isfinite(y_bound) or y_peak >= c_peak else "c"
+        raise ValueError(
+            f"{name}: values too large, the sums of squares would overflow float64 "
+            f"(max |y| {y_peak:.3g}, max |c| {c_peak:.3g}, {n} sensors)"
+        )
     limit = _max_corrupted(n)
     if max_corrupted is None:
         m = limit
     else:
+        if isinstance(max_corrupted, bool | np.bool_) or not isinstance(
+            max_corrupted, int | np.integer
+        ):
+            raise TypeError(
+                "max_corrupted: expected None or an int number of sensors, got "
+                f"{max_corrupted!r} ({type(max_corrupted).__name__})"
+            )
         m = int(max_corrupted)
-        if m != max_corrupted or m < 0:
-            raise ValueError(f"max_corrupted: must be a non-negative int, got {max_corrupted!r}")
+        if m < 0:
+            raise ValueError(f"max_corrupted: must be a non-negative int, got {m}")
         if m > limit:
             raise ValueError(
                 f"max_corrupted: {n} sensors tolerate at most {limit} corrupted, asked for {m}"
             )
     if policy not in ("paper", "chi2"):
         raise ValueError(f"policy: expected 'paper' or 'chi2', got {policy!r}")
-    if policy == "chi2" and not 0.0 < significance < 1.0:
+    if isinstance(significance, bool | np.bool_) or not isinstance(
+        significance, int | float | np.integer | np.floating
+    ):
+        raise TypeError(
+            f"significance: expected a number, got {significance!r} ({type(significance).__name__})"
+        )
+    if not 0.0 < significance < 1.0:
         raise ValueError(f"significance: must be in (0, 1), got {significance}")
 
-    b, dof, denom = _subset_tables(n, m)
+    b, dof, denom = _subset_tables(n, m)  # refuses more than MAX_CANDIDATES, naming y
     terms = np.empty((n, 3))
     np.multiply(y_arr, y_arr, out=terms[:, 0])
     np.multiply(c_arr, y_arr, out=terms[:, 1])
@@ -247,7 +384,7 @@ def fuse(
             eligible = passing & (dof == largest)
             best = int(np.argmin(np.where(eligible, score, np.inf)))
 
-    mask = candidate_subsets(n, m)[best].copy()
+    mask = _candidate_subsets(n, m)[best].copy()
     mask.setflags(write=False)
     information = float(info[best])
     return FusionResult(

@@ -765,8 +765,14 @@ class Telemetry:
         """Move a full ``.rrd`` file aside (``PATH.1`` …) and start a new one at ``PATH``."""
         cfg = self._config
         path = cfg.save_path
-        if self._file is None or path is None:
+        if self._file is None or path is None or not self._file_has_records:
             return
+        try:
+            # rerun writes the file on its own thread: what it holds goes out first, so that the
+            # size seen is the data logged (else a busy machine overshoots the cap by the lag)
+            self._file.flush(timeout_sec=cfg.close_timeout_s)
+        except Exception as exc:
+            _LOG.debug("telemetry: flush before the size check did not complete: %s", exc)
         try:
             size = path.stat().st_size
         except OSError:

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import math
 import signal
-import sys
 import threading
 import time
 from collections import deque
@@ -29,6 +28,7 @@ from collections import deque
 import can
 
 from rpic_can.codec import Codec
+from sim.cli import HelpFormatter, float_above, float_at_least, open_bus
 
 __all__ = ["DelayLine", "register", "run"]
 
@@ -37,26 +37,58 @@ KINDS = ("bad-crc", "repeat-counter", "flood", "delay")
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``attack`` subcommand."""
-    p = sub.add_parser("attack", help="inject transport faults on a CAN bus")
-    p.add_argument("--channel", default="vcan0")
-    p.add_argument("--interface", default="socketcan", help="python-can interface")
-    p.add_argument("--kind", choices=KINDS, required=True)
-    p.add_argument("--message", default="WHEEL_SPEEDS_REAR", help="target message (not flood)")
+    messages = tuple(spec.name for spec in Codec().specs)
+    p = sub.add_parser(
+        "attack",
+        help="inject transport faults on a CAN bus",
+        description="Inject transport faults on a CAN bus beside the genuine traffic: bad-crc "
+        "(wrong CRC), repeat-counter (repeated alive counter), flood (id 0x000 at --rate-hz), "
+        "delay (genuine frames of --message sent again --delay-s later). Stops after "
+        "--duration or on SIGTERM/SIGINT; SIGUSR1 ends the --start wait.",
+        formatter_class=HelpFormatter,
+    )
+    p.add_argument("--channel", default="vcan0", help="CAN channel (network interface)")
+    p.add_argument(
+        "--interface", default="socketcan", help="python-can interface, e.g. socketcan, virtual"
+    )
+    p.add_argument("--kind", choices=KINDS, required=True, help=f"one of: {', '.join(KINDS)}")
+    p.add_argument(
+        "--message",
+        choices=messages,
+        default="WHEEL_SPEEDS_REAR",
+        metavar="MESSAGE",
+        help=f"target message (not flood), one of: {', '.join(messages)}",
+    )
     p.add_argument(
         "--rate-hz",
-        type=float,
+        type=float_above(0.0, allow_inf=True),
         default=20.0,
-        help="injected frames per second (flood on socketcan: sent by the kernel's broadcast "
-        "manager at this rate; 'inf' for a Python loop as fast as the bus takes)",
+        metavar="HZ",
+        help="injected frames per second, > 0 (flood on socketcan: sent by the kernel's "
+        "broadcast manager at this rate; 'inf' for a Python loop as fast as the bus takes)",
     )
     p.add_argument(
         "--start",
-        type=float,
+        type=float_at_least(0.0),
         default=0.0,
-        help="seconds before the first frame; SIGUSR1 starts it earlier (for tests that sync)",
+        metavar="S",
+        help="seconds (finite, >= 0) before the first frame; SIGUSR1 starts it earlier (for "
+        "tests that sync)",
     )
-    p.add_argument("--duration", type=float, default=10.0, help="seconds of injection")
-    p.add_argument("--delay-s", type=float, default=0.5, help="delay: how late frames come again")
+    p.add_argument(
+        "--duration",
+        type=float_above(0.0),
+        default=10.0,
+        metavar="S",
+        help="seconds of injection, finite, > 0",
+    )
+    p.add_argument(
+        "--delay-s",
+        type=float_above(0.0),
+        default=0.5,
+        metavar="S",
+        help="delay: how late frames come again, s (finite, > 0)",
+    )
     p.set_defaults(func=run)
 
 
@@ -156,33 +188,27 @@ def _run_inject(
             failed += 1
         k += 1
         if period:
-            delay = start + k * period - time.monotonic()
+            # Wait for the next frame, but no longer than the injection lasts, and wake on a
+            # signal (a slow --rate-hz must not keep the process past --duration or SIGTERM).
+            now = time.monotonic()
+            delay = min(start + k * period, start + args.duration) - now
             if delay > 0:
-                time.sleep(delay)
+                stop.wait(delay)
     return sent, failed
 
 
 def run(args: argparse.Namespace) -> int:
-    codec = Codec()
-    if args.kind != "flood" and args.message not in {s.name for s in codec.specs}:
-        print(f"attack: --message: {args.message!r} is not in the catalogue", file=sys.stderr)
-        return 2
-    if args.kind == "delay" and not args.delay_s > 0:
-        print(f"attack: --delay-s: must be > 0, got {args.delay_s}", file=sys.stderr)
-        return 2
-    if not args.rate_hz > 0:
-        print(f"attack: --rate-hz: must be > 0, got {args.rate_hz}", file=sys.stderr)
-        return 2
+    """Inject until ``--duration`` or a signal; 2 on a bad input or a bus that will not open."""
     stop, go = threading.Event(), threading.Event()
 
     def on_stop(*_: object) -> None:
         stop.set()
         go.set()
 
+    bus = open_bus(args.interface, args.channel)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, on_stop)
     signal.signal(signal.SIGUSR1, lambda *_: go.set())
-    bus = can.Bus(interface=args.interface, channel=args.channel)
     print(f"attack: {args.kind} on {args.channel}", flush=True)
     sent = failed = 0
     try:

@@ -10,95 +10,152 @@ on SIGTERM/SIGINT.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
-import sys
 import threading
 from pathlib import Path
 
 import can
 
 from rpic_can.codec import Codec
+from sim.cli import HelpFormatter, UsageError, float_above, float_at_least, int_at_least, open_bus
 from sim.demo import demo_script, parse_attack
-from sim.ecu import REQUEST_TIMEOUT_S, SensorNoise, VehicleEcu, load_script, run_realtime
+from sim.ecu import (
+    REQUEST_TIMEOUT_S,
+    WHEELS,
+    SensorAttack,
+    SensorNoise,
+    VehicleEcu,
+    load_script,
+    run_realtime,
+)
 
 __all__ = ["register", "run"]
 
 
+#: The shortest ``--tick``, s: a Python loop cannot keep real time at a finer step.
+MIN_TICK_S = 0.001
+#: The compromised-sensor kinds of ``--attack`` (see :class:`sim.ecu.SensorAttack`).
+ATTACK_KINDS = ("bias", "ramp", "freeze", "noise", "scale")
+
+
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``vehicle`` subcommand."""
-    p = sub.add_parser("vehicle", help="run the simulated vehicle ECU on a CAN bus in real time")
-    p.add_argument("--channel", default="vcan0")
-    p.add_argument("--interface", default="socketcan", help="python-can interface")
-    p.add_argument(
-        "--script", type=Path, default=None, help="driver script (TOML); default: the demo's"
+    p = sub.add_parser(
+        "vehicle",
+        help="run the simulated vehicle ECU on a CAN bus in real time",
+        description="Run the simulated vehicle ECU on a CAN bus in real time: send its frames, "
+        "apply the torque requests it receives, follow a driver script. Stops after --duration "
+        "or on SIGTERM/SIGINT.",
+        formatter_class=HelpFormatter,
     )
-    p.add_argument("--duration", type=float, default=60.0, help="seconds")
+    p.add_argument("--channel", default="vcan0", help="CAN channel (network interface)")
     p.add_argument(
-        "--tick", type=float, default=0.01, help="world step and frame-scheduling period, s"
+        "--interface", default="socketcan", help="python-can interface, e.g. socketcan, virtual"
     )
-    p.add_argument("--truth", type=Path, default=None, help="write ground truth (CSV) here")
+    p.add_argument(
+        "--script",
+        type=Path,
+        default=None,
+        metavar="TOML",
+        help="driver script (TOML); default: the demo's",
+    )
+    p.add_argument(
+        "--duration",
+        type=float_above(0.0),
+        default=60.0,
+        metavar="S",
+        help="seconds to run, finite, > 0",
+    )
+    p.add_argument(
+        "--tick",
+        type=float_at_least(MIN_TICK_S),
+        default=0.01,
+        metavar="S",
+        help=f"world step and frame-scheduling period, s (>= {MIN_TICK_S:g})",
+    )
+    p.add_argument(
+        "--truth", type=Path, default=None, metavar="CSV", help="write ground truth (CSV) here"
+    )
     p.add_argument(
         "--truth-every",
-        type=int,
+        type=int_at_least(1),
         default=10,
         metavar="N",
-        help="write a truth row every N vehicle ticks (1: every tick, for acceleration and jerk)",
+        help="write a truth row every N >= 1 vehicle ticks (1: every tick, for acceleration "
+        "and jerk)",
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the sensor noise, >= 0")
     p.add_argument(
         "--silence",
         action="append",
         default=[],
         metavar="MESSAGE@SECONDS",
-        help="stop sending MESSAGE from that time on, e.g. WHEEL_SPEEDS_FRONT@20 (repeatable)",
+        help="stop sending MESSAGE from that time on, e.g. WHEEL_SPEEDS_FRONT@20 (repeatable); "
+        f"MESSAGE one of: {', '.join(VehicleEcu.OUTPUTS)}",
     )
     p.add_argument(
         "--request-timeout",
-        type=float,
+        type=float_above(0.0),
         default=REQUEST_TIMEOUT_S,
-        help="age (s) after which the powertrain ignores a torque request",
+        metavar="S",
+        help="age (s, > 0) after which the powertrain ignores a torque request",
     )
     p.add_argument(
         "--attack",
         action="append",
         default=[],
         metavar="SENSOR:KIND:MAG",
-        help="a compromised sensor inside the ECU (from t=0), e.g. FL:bias:2",
+        help="a compromised sensor inside the ECU (from t=0), e.g. FL:bias:2 (repeatable); "
+        f"SENSOR one of: {' '.join((*WHEELS, 'GNSS'))}; KIND one of: "
+        f"{' '.join(ATTACK_KINDS)} (bias in m/s, ramp in m/s per s, noise: std in m/s >= 0, "
+        "scale: a factor)",
     )
     p.set_defaults(func=run)
 
 
 def _parse_silence(text: str) -> tuple[str, float]:
+    """``MESSAGE@SECONDS`` -> (message, from time s); ValueError naming ``--silence``."""
     name, sep, since = text.partition("@")
     try:
         if not sep:
             raise ValueError("no '@'")
-        return name, float(since)
+        since_s = float(since)
+        if not (math.isfinite(since_s) and since_s >= 0.0):
+            raise ValueError("SECONDS must be a finite time >= 0")
+        if name not in VehicleEcu.OUTPUTS:
+            raise ValueError(f"MESSAGE must be one of {', '.join(VehicleEcu.OUTPUTS)}")
+        return name, since_s
     except ValueError as error:
         raise ValueError(f"--silence: expected MESSAGE@SECONDS, got {text!r} ({error})") from None
 
 
-def run(args: argparse.Namespace) -> int:
+def _parse_attack(text: str) -> SensorAttack:
+    """``SENSOR:KIND:MAG`` -> the attack from t = 0; ValueError naming ``--attack``."""
+    attack = parse_attack(text, start_s=0.0)
+    if not math.isfinite(attack.magnitude):
+        raise ValueError(f"--attack: MAG must be a finite number, got {text!r}")
+    if attack.kind == "noise" and attack.magnitude < 0:
+        raise ValueError(f"--attack: a noise MAG is a standard deviation, >= 0, got {text!r}")
+    return attack
+
+
+def _ecu(args: argparse.Namespace) -> VehicleEcu:
+    """The ECU the arguments describe; UsageError naming the option that is wrong."""
     try:
         script = load_script(args.script) if args.script is not None else demo_script()
-        attacks = tuple(parse_attack(a, start_s=0.0) for a in args.attack)
+    except OSError as error:
+        raise UsageError(
+            f"--script: cannot read {str(args.script)!r}: {error.strerror or error}"
+        ) from None
+    except ValueError as error:
+        raise UsageError(f"--script: {error}") from None
+    try:
+        attacks = tuple(_parse_attack(a) for a in args.attack)
         silence = tuple(_parse_silence(text) for text in args.silence)
-        if args.truth_every < 1:
-            raise ValueError(f"--truth-every: must be at least 1, got {args.truth_every}")
-    except (OSError, ValueError) as error:
-        print(f"vehicle: {error}", file=sys.stderr)
-        return 2
-    # Like a real ECU's acceptance filter (in the kernel on SocketCAN): it reads only the
-    # torque request, so a flood on other ids costs it nothing.
-    request_id = Codec().spec("TORQUE_REQUEST").frame_id
-    only_requests: list[can.typechecking.CanFilter] = [
-        {"can_id": request_id, "can_mask": 0x7FF, "extended": False}
-    ]
-    bus = can.Bus(interface=args.interface, channel=args.channel, can_filters=only_requests)
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    ecu = VehicleEcu(
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    return VehicleEcu(
         script,
         noise=SensorNoise(),
         attacks=attacks,
@@ -106,17 +163,42 @@ def run(args: argparse.Namespace) -> int:
         request_timeout_s=args.request_timeout,
         silence=silence,
     )
-    print(f"vehicle: running on {args.interface} {args.channel}", flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the ECU on the bus until ``--duration`` or a signal; 2 on a bad input."""
+    ecu = _ecu(args)
+    # Like a real ECU's acceptance filter (in the kernel on SocketCAN): it reads only the
+    # torque request, so a flood on other ids costs it nothing.
+    request_id = Codec().spec("TORQUE_REQUEST").frame_id
+    only_requests: list[can.typechecking.CanFilter] = [
+        {"can_id": request_id, "can_mask": 0x7FF, "extended": False}
+    ]
+    bus = open_bus(args.interface, args.channel, can_filters=only_requests)
     try:
-        if args.truth is not None:
-            with args.truth.open("w", newline="", encoding="utf-8") as out:
+        try:
+            truth = (
+                args.truth.open("w", newline="", encoding="utf-8")
+                if args.truth is not None
+                else None
+            )
+        except OSError as error:
+            raise UsageError(
+                f"--truth: cannot write {str(args.truth)!r}: {error.strerror or error}"
+            ) from None
+        stop = threading.Event()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+        print(f"vehicle: running on {args.interface} {args.channel}", flush=True)
+        if truth is not None:
+            with truth:
                 run_realtime(
                     ecu,
                     bus,
                     args.duration,
                     stop=stop,
                     tick_s=args.tick,
-                    truth_out=out,
+                    truth_out=truth,
                     truth_every=args.truth_every,
                 )
         else:

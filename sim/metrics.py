@@ -17,7 +17,9 @@ With the tracking error ``e(k) = x(k) − r(k)``:
 * ``theta1_final`` etc. — the controller's fit at the last step (true ``θ₁ = 1/b``) and
   ``theta1_small`` — the share of steps where ``|θ₁|`` is below 0.1 of ``1/b``.
 
-A run that left the state bounds (``diverged``) has its errors set to infinity.
+A run that left the state bounds (``diverged``) has its errors set to infinity. A run that
+ends within the warm-up has nothing to judge: its error, input, acceptance and estimate
+metrics are NaN (and ``divergence_count`` = ``divergence_steps`` = 0).
 """
 
 from __future__ import annotations
@@ -88,8 +90,10 @@ def compute_metrics(traj: Trajectory, warmup: int | None = None) -> RunMetrics:
     theta1 = traj.theta[sl, 0]
     b = traj.scenario.plant.b
     finite_theta = np.isfinite(theta1)
-    if traj.diverged or err.size == 0:
+    if traj.diverged:
         rms = max_err = final_err = math.inf
+    elif err.size == 0:  # the run ended within the warm-up: nothing to judge
+        rms = max_err = final_err = math.nan
     else:
         rms = float(np.sqrt(np.mean(err**2)))
         max_err = float(np.max(np.abs(err)))

@@ -13,8 +13,8 @@ import json
 import math
 import os
 import time
-from collections.abc import Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,7 +24,7 @@ import numpy as np
 from sim.attacks import ATTACK_KINDS, AttackKind
 from sim.methods import METHOD_NAMES
 from sim.metrics import RunMetrics, compute_metrics
-from sim.runner import simulate
+from sim.runner import MAX_STEPS, simulate
 from sim.scenarios import SCENARIOS, Scenario, get_scenario
 
 __all__ = [
@@ -122,6 +122,17 @@ def aggregate(combo: Combo, runs: Sequence[RunMetrics]) -> dict[str, Any]:
     }
 
 
+def _check_names(what: str, names: Sequence[str], allowed: Sequence[str]) -> None:
+    if not names:
+        raise ValueError(f"{what}: need at least one, got none (choose from {tuple(allowed)})")
+    for name in names:
+        if name not in allowed:
+            raise ValueError(f"{what}: unknown {name!r}, expected some of {tuple(allowed)}")
+    twice = sorted({name for name in names if list(names).count(name) > 1})
+    if twice:
+        raise ValueError(f"{what}: {', '.join(map(repr, twice))} listed more than once")
+
+
 def run_monte_carlo(
     runs: int,
     families: Sequence[str] = FAMILIES,
@@ -130,24 +141,30 @@ def run_monte_carlo(
     steps: int | None = None,
     workers: int | None = None,
     chunk: int = 25,
+    progress: Callable[[int], None] | None = None,
 ) -> dict[str, Any]:
     """Run every cell over seeds ``0..runs−1`` on ``workers`` processes (default: all cores).
 
+    ``families``, ``attacks`` and ``methods`` are non-empty selections without repeats;
+    ``steps`` (default: each scenario's length) is checked as :func:`sim.runner.simulate`
+    does. ``progress``, if given, is called in this process with the number of runs just
+    finished each time a batch of up to ``chunk`` runs completes (``len(cells) × runs`` in
+    all); this function itself does no I/O.
+
     Returns ``{"config": ..., "cells": [aggregate, ...], "ticks": n, "elapsed_s": t}``.
+    Raises ValueError naming the argument that is out of range or unknown.
     """
     if runs < 1:
         raise ValueError(f"runs: need at least one seed, got {runs}")
     if chunk < 1:
         raise ValueError(f"chunk: need at least one seed per task, got {chunk}")
-    for fam in families:
-        if get_scenario(fam).family != fam:
-            raise ValueError(f"families: {fam!r} is not a clean scenario; use one of {FAMILIES}")
-    for att in attacks:
-        if att not in MC_ATTACKS:
-            raise ValueError(f"attacks: unknown {att!r}, expected one of {MC_ATTACKS}")
-    for m in methods:
-        if m not in METHOD_NAMES:
-            raise ValueError(f"methods: unknown {m!r}, expected one of {METHOD_NAMES}")
+    if workers is not None and workers < 1:
+        raise ValueError(f"workers: need at least one process, got {workers}")
+    if steps is not None and not 1 <= steps <= MAX_STEPS:
+        raise ValueError(f"steps: must be in 1..{MAX_STEPS}, got {steps}")
+    _check_names("families", families, FAMILIES)
+    _check_names("attacks", attacks, MC_ATTACKS)
+    _check_names("methods", methods, METHOD_NAMES)
     n_workers = workers or os.cpu_count() or 1
     combos = [Combo(f, a, m) for f in families for a in attacks for m in methods]
     seeds = list(range(runs))
@@ -157,10 +174,16 @@ def run_monte_carlo(
     if n_workers == 1:
         for c, s in tasks:
             results[c].extend(_run_chunk(c, s, steps))
+            if progress is not None:
+                progress(len(s))
     else:
         with ProcessPoolExecutor(max_workers=n_workers) as pool:
             futures = [(c, pool.submit(_run_chunk, c, s, steps)) for c, s in tasks]
-            for c, fut in futures:
+            if progress is not None:
+                sizes = {fut: len(s) for (_, fut), (_, s) in zip(futures, tasks, strict=True)}
+                for fut in as_completed(sizes):
+                    progress(sizes[fut])
+            for c, fut in futures:  # in submission order: each cell's seeds stay in order
                 results[c].extend(fut.result())
     elapsed = time.perf_counter() - t0
     ticks = sum((steps or get_scenario(c.family).steps) * runs for c in combos)
@@ -250,6 +273,6 @@ def write_results(results: dict[str, Any], out: Path) -> tuple[Path, Path]:
             return [clean(x) for x in v]
         return v
 
-    json_path.write_text(json.dumps(clean(results), indent=1) + "\n")
+    json_path.write_text(json.dumps(clean(results), indent=1, allow_nan=False) + "\n")
     md_path.write_text(markdown_table(results) + "\n")
     return json_path, md_path

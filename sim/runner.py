@@ -26,9 +26,12 @@ from sim.scenarios import Scenario
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-__all__ = ["Trajectory", "simulate", "write_csv"]
+__all__ = ["MAX_STEPS", "Trajectory", "simulate", "write_csv"]
 
 STATE_LIMIT = 1e6
+#: Longest run :func:`simulate` accepts, steps: a trajectory keeps every step in memory (about
+#: 200 bytes a step with five sensors, so 200 MB at the limit, and about 100 s of computing).
+MAX_STEPS = 1_000_000
 
 
 @dataclass
@@ -76,10 +79,13 @@ def simulate(
     """Run ``scenario`` with ``method`` for ``steps`` steps (default: the scenario's).
 
     ``pi_gains`` replaces the PI baseline's fixed gains (used only to tune them).
+    Raises ValueError for ``steps`` outside ``1..MAX_STEPS`` or a negative ``seed``.
     """
     n_steps = scenario.steps if steps is None else steps
     if n_steps < 1:
         raise ValueError(f"steps: need at least one step, got {n_steps}")
+    if n_steps > MAX_STEPS:
+        raise ValueError(f"steps: at most {MAX_STEPS} steps (kept in memory), got {n_steps}")
     if seed < 0:
         raise ValueError(f"seed: must be >= 0, got {seed}")
     plant_seq, sensor_seq, attack_seq = np.random.SeedSequence(seed).spawn(3)

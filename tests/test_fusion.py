@@ -9,7 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rpic_can.fusion import candidate_subsets, fuse, max_corrupted, whiten
+from rpic_can.fusion import (
+    MAX_CANDIDATES,
+    candidate_count,
+    candidate_subsets,
+    fuse,
+    max_corrupted,
+    whiten,
+)
 
 
 def brute_force(y: np.ndarray, c: np.ndarray, m: int) -> tuple[tuple[int, ...], float, float]:
@@ -201,8 +208,14 @@ def test_whiten_rejects_bad_std_and_lengths() -> None:
         whiten([1.0, 2.0], 1.0, [0.1, -1.0])
     with pytest.raises(ValueError, match="^z"):
         whiten([1.0, np.nan], 1.0, 0.1)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"^gain: shape \(3,\) does not match z's shape \(2,\)"):
         whiten([1.0, 2.0], [1.0, 1.0, 1.0], 0.1)
+    with pytest.raises(ValueError, match=r"^std: shape \(1, 2\) does not match z's shape \(2,\)"):
+        whiten([1.0, 2.0], 1.0, [[0.1, 0.1]])
+    with pytest.raises(ValueError, match="^std: too small"):
+        whiten([1e300, 1.0], 1.0, 1e-300)
+    with pytest.raises(ValueError, match="^gain"):
+        whiten([1.0, 2.0], "1", 0.1)
     y, c = whiten([10.0, 20.0], [1.0, 2.0], [0.5, 2.0])
     assert y.tolist() == [20.0, 10.0] and c.tolist() == [2.0, 1.0]
 
@@ -211,3 +224,74 @@ def test_result_mask_is_read_only() -> None:
     result = fuse([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])
     with pytest.raises(ValueError):
         result.mask[0] = False
+
+
+def test_too_many_sensors_are_refused_before_allocating() -> None:
+    """30 sensors used to enumerate every subset (about 21 GB); the limit refuses it at once.
+    20 sensors (431910 candidates) are refused too, and cheap enough to check on old code."""
+    import tracemalloc
+
+    assert candidate_count(17, max_corrupted(17)) == MAX_CANDIDATES
+    assert candidate_count(30, 14) == 459312152
+    tracemalloc.start()
+    try:
+        for n in (20, 30):
+            with pytest.raises(ValueError, match=rf"^y: {n} sensors .* limit of {MAX_CANDIDATES}"):
+                fuse(np.arange(float(n)), np.ones(n))
+            with pytest.raises(ValueError, match=rf"^n: {n} sensors .*MAX_CANDIDATES"):
+                candidate_subsets(n, max_corrupted(n))
+        with pytest.raises(ValueError, match="^n: 1000000000 sensors"):
+            candidate_subsets(10**9, 3)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1_000_000
+    # Many sensors with a small M stay cheap and are allowed, and so is the limit itself.
+    assert fuse(np.ones(30), np.ones(30), max_corrupted=1).n_trusted >= 29
+    assert fuse(np.ones(17), np.ones(17)).max_corrupted == 8
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "name"),
+    [
+        ({"max_corrupted": True}, TypeError, "max_corrupted"),
+        ({"max_corrupted": np.True_}, TypeError, "max_corrupted"),
+        ({"max_corrupted": 1.0}, TypeError, "max_corrupted"),
+        ({"max_corrupted": "1"}, TypeError, "max_corrupted"),
+        ({"significance": True, "policy": "chi2"}, TypeError, "significance"),
+        ({"significance": "0.01", "policy": "chi2"}, TypeError, "significance"),
+        ({"significance": 2.0}, ValueError, "significance"),  # checked for "paper" too
+        ({"significance": np.nan}, ValueError, "significance"),
+        ({"y": ["1", "2", "3"]}, ValueError, "y"),
+        ({"y": [1 + 0j, 2.0, 3.0]}, ValueError, "y"),
+        ({"y": [True, False, True]}, ValueError, "y"),
+        ({"y": [[1.0, 2.0], [3.0]]}, ValueError, "y"),
+        ({"y": [1.0, None, 3.0]}, ValueError, "y"),
+        ({"c": ["a", "b", "c"]}, ValueError, "c"),
+        ({"y": [1e200, 1.0, 1.0]}, ValueError, "y"),  # y² overflows: the statistic was NaN
+        ({"c": [1e200, 1.0, 1.0]}, ValueError, "c"),
+    ],
+)
+def test_wrong_types_and_overflowing_values_name_the_argument(
+    kwargs: dict[str, object], error: type[Exception], name: str
+) -> None:
+    args: dict[str, object] = {"y": [1.0, 2.0, 3.0], "c": [1.0, 1.0, 1.0], **kwargs}
+    with pytest.raises(error, match=f"^{name}: "):
+        fuse(**args)  # type: ignore[arg-type]
+
+
+def test_candidate_subsets_refuse_non_integers() -> None:
+    for n, m in ((True, 0), (5.0, 2), (5, 2.0), (5, False)):
+        with pytest.raises(TypeError, match="^[nm]: expected an int"):
+            candidate_subsets(n, m)  # type: ignore[arg-type]
+    assert candidate_subsets(np.int64(5), np.int64(2)).shape == (16, 5)
+
+
+def test_integer_and_sequence_inputs_give_the_same_result_as_floats() -> None:
+    exact = fuse(np.array([2.0, 4.0, 6.0, 100.0, 8.0]), np.array([1.0, 2.0, 3.0, 4.0, 4.0]))
+    for y, c, m in (
+        ([2, 4, 6, 100, 8], [1, 2, 3, 4, 4], None),
+        (np.array([2, 4, 6, 100, 8]), (1, 2, 3, 4, 4), np.int64(2)),
+    ):
+        result = fuse(y, c, max_corrupted=m)
+        assert result.estimate == exact.estimate and np.array_equal(result.mask, exact.mask)

@@ -4,7 +4,6 @@ that says it was starved, from the daemon's own loop records, not with a trackin
 from __future__ import annotations
 
 import pytest
-
 from hil.harness import assert_not_starved, starvation
 
 

@@ -87,3 +87,34 @@ def test_subcommands_are_registered_and_bad_input_is_refused() -> None:
         parser.parse_args(["run", "no-such-scenario", "--out", "x"])
     with pytest.raises(SystemExit):
         parser.parse_args(["monte-carlo", "--methods", "rpic,nope", "--out", "x"])
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_monte_carlo_reports_progress_without_changing_results(workers: int) -> None:
+    from sim.montecarlo import run_monte_carlo
+
+    done: list[int] = []
+    kwargs = {"families": ["cruise"], "attacks": ["none", "bias"], "methods": ["rpic"]}
+    with_progress = run_monte_carlo(
+        5, **kwargs, steps=30, workers=workers, chunk=2, progress=done.append
+    )
+    assert sum(done) == 2 * 5 and sorted(done) == [1, 1, 2, 2, 2, 2]
+    plain = run_monte_carlo(5, **kwargs, steps=30, workers=1, chunk=2)
+    assert json.dumps(with_progress["cells"]) == json.dumps(plain["cells"])
+
+
+def test_monte_carlo_refuses_empty_repeated_or_bad_selections() -> None:
+    from sim.montecarlo import run_monte_carlo
+
+    for kwargs, name in [
+        ({"families": []}, "families"),
+        ({"families": ["cruise", "cruise"]}, "families"),
+        ({"families": ["cruise-attack"]}, "families"),
+        ({"attacks": []}, "attacks"),
+        ({"methods": ["nope"]}, "methods"),
+        ({"workers": -1}, "workers"),
+        ({"workers": 0}, "workers"),
+        ({"steps": 0}, "steps"),
+    ]:
+        with pytest.raises(ValueError, match=f"^{name}: "):
+            run_monte_carlo(1, **kwargs)  # type: ignore[arg-type]

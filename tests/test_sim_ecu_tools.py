@@ -39,8 +39,9 @@ def test_silenced_messages_stop_at_their_time() -> None:
     with pytest.raises(ValueError, match="silence"):
         VehicleEcu(DriverScript(), silence=(("NOPE", 1.0),))
     assert _parse_silence("GNSS_SPEED@12.5") == ("GNSS_SPEED", 12.5)
-    with pytest.raises(ValueError, match="--silence"):
-        _parse_silence("GNSS_SPEED")
+    for bad in ("GNSS_SPEED", "GNSS_SPEED@x", "GNSS_SPEED@nan", "GNSS_SPEED@-1", "NOPE@1"):
+        with pytest.raises(ValueError, match="^--silence"):
+            _parse_silence(bad)
 
 
 def test_delayed_copies_of_a_message_make_it_invalid_rather_than_stale_but_valid() -> None:
@@ -97,3 +98,34 @@ def test_cyclic_flood_sends_at_the_asked_rate_until_stopped() -> None:
             got.append(msg.arbitration_id)
     assert 190 <= due <= 215 and failed == 0
     assert set(got) == {0} and 0.6 * due <= len(got) <= due + 2
+
+
+@pytest.mark.timeout(20)
+def test_a_slow_injection_rate_does_not_outlast_the_duration_or_a_stop() -> None:
+    """``--rate-hz 0.001`` means one frame, then the wait for the next must end with
+    ``--duration`` (it used to sleep the whole period: 1000 s here, or an OverflowError for
+    1e-300) and on SIGTERM (the stop event)."""
+    import argparse
+    import threading
+    import time
+
+    import can
+
+    from sim.cmd_attack import _run_inject
+
+    channel = f"slow-{time.monotonic_ns()}"
+    with can.Bus(interface="virtual", channel=channel) as tx:
+        for rate_hz in (0.001, 1e-300):
+            args = argparse.Namespace(
+                kind="bad-crc", message="WHEEL_SPEEDS_REAR", rate_hz=rate_hz, duration=0.3
+            )
+            t0 = time.monotonic()
+            sent, failed = _run_inject(args, tx, threading.Event())
+            assert (sent, failed) == (1, 0)
+            assert time.monotonic() - t0 < 2.0
+        stop = threading.Event()
+        threading.Timer(0.2, stop.set).start()
+        args.duration = 60.0
+        t0 = time.monotonic()
+        _run_inject(args, tx, stop)
+        assert time.monotonic() - t0 < 2.0

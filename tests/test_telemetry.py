@@ -409,7 +409,7 @@ def test_viewer_that_starts_later_gets_the_data_from_then_on(tmp_path: Path) -> 
             time.sleep(0.5)
             server.send_signal(signal.SIGINT)
             try:
-                server.wait(timeout=30)
+                server.wait(timeout=120)  # it writes the file out first: slow on a busy machine
             finally:
                 if server.poll() is None:  # never leave the viewer running after the test
                     server.kill()
