@@ -114,6 +114,10 @@ class SensorNoise:
     gnss_fix_quality: int = 3
 
 
+MAX_ATTACK_MAGNITUDE = 1000.0
+"""Largest |magnitude| of a sensor attack: the speed frames carry 0..150 m/s."""
+
+
 @dataclass(frozen=True)
 class SensorAttack:
     """A compromised sensor: well-formed frames, false values.
@@ -133,6 +137,18 @@ class SensorAttack:
             raise ValueError(f"sensor: expected one of FL FR RL RR GNSS, got {self.sensor!r}")
         if self.kind not in ("bias", "ramp", "freeze", "noise", "scale"):
             raise ValueError(f"kind: expected bias|ramp|freeze|noise|scale, got {self.kind!r}")
+        m = self.magnitude
+        if isinstance(m, bool) or not isinstance(m, int | float) or not math.isfinite(m):
+            raise ValueError(f"magnitude: must be a finite number, got {m!r}")
+        if abs(m) > MAX_ATTACK_MAGNITUDE:
+            raise ValueError(
+                f"magnitude: {m:g} is beyond ±{MAX_ATTACK_MAGNITUDE:g} (m/s, m/s per s, or a "
+                "factor): no speed frame can carry what it would make"
+            )
+        if self.kind == "noise" and m < 0:
+            raise ValueError(f"magnitude: a noise std must be >= 0, got {m:g}")
+        if isinstance(self.start_s, bool) or not math.isfinite(self.start_s) or self.start_s < 0:
+            raise ValueError(f"start_s: must be a finite time >= 0 s, got {self.start_s!r}")
 
 
 class VehicleEcu:

@@ -91,6 +91,7 @@ BAD_INPUTS = [
     ([*VEHICLE, "--attack", "FL:bias"], "--attack"),
     ([*VEHICLE, "--attack", "XX:bias:1"], "--attack"),
     ([*VEHICLE, "--attack", "FL:bias:nan"], "--attack"),
+    ([*VEHICLE, "--attack", "GNSS:ramp:1e308"], "magnitude"),
     ([*VEHICLE, "--attack", "FL:noise:-1"], "--attack"),
     ([*VEHICLE, "--script", "{out}/missing.toml"], "--script"),
     ([*VEHICLE, "--script", "{file}"], "--script"),
