@@ -5,32 +5,85 @@ at 100 Hz on a ``virtual`` bus channel; the unmodified :class:`~rpic_can.service
 runs its loop on the same channel. The driver drives by hand for a few seconds (the controller
 identifies the car from that), engages at 20 m/s, then meets a 4 % hill, a 600 kg load, a set
 speed change and an accelerator override — none of which the service is told about. Ends with
-a printed summary, an ``.rrd`` recording and a PNG.
+a printed summary, an ``.rrd`` recording and a PNG (:mod:`sim.demo_figure`).
+
+:meth:`Demo.stop` (safe from a signal handler: the CLI calls it on SIGINT and SIGTERM) ends the
+drive early and cleanly — the service sends its inactive request and closes the recording — and
+the summary and the figure of what was driven follow as after a full drive. Memory does not
+grow with the drive's length (:mod:`sim.demo_trace`).
 """
 
 from __future__ import annotations
 
 import math
 import os
+import tempfile
 import threading
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import can
-import numpy as np
 
 from rpic_can.config import ServiceConfig, TelemetrySinkConfig
 from rpic_can.cruise import TickResult
-from rpic_can.safety import GateState
 from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService
+from sim.demo_trace import DemoRecorder
 from sim.ecu import DriverEvent, DriverScript, SensorAttack, VehicleEcu, run_realtime
-from sim.ride import RideMetrics, RideTrace, ride_metrics
+from sim.ride import RideMetrics
 
-__all__ = ["DemoSummary", "demo_script", "parse_attack", "run_demo"]
+__all__ = [
+    "ATTACK_KINDS",
+    "ATTACK_START_S",
+    "SENSORS",
+    "Demo",
+    "DemoOptionError",
+    "DemoOptions",
+    "DemoSummary",
+    "demo_options",
+    "demo_script",
+    "describe_attack",
+    "parse_attack",
+    "run_demo",
+]
 
 SETTLE_S = 3.0
 """Seconds after engagement, a set-speed change or an override excluded from the error."""
+
+ATTACK_START_S = 10.0
+"""When an ``--attack`` starts unless it says ``@START``, s on the simulator's clock."""
+
+SENSORS = ("FL", "FR", "RL", "RR", "GNSS")
+"""The sensors an attack can take over (the four wheel-speed sensors and the GNSS)."""
+
+ATTACK_KINDS: dict[str, str] = {
+    "bias": "adds MAG m/s",
+    "ramp": "adds MAG m/s per second since the start",
+    "freeze": "repeats the reading it had at the start (MAG optional, ignored)",
+    "gaussian": "adds zero-mean Gaussian noise of standard deviation MAG m/s (>= 0)",
+    "scale": "multiplies the reading by MAG (>= 0)",
+}
+"""Attack kinds → what the attacked sensor then reports (the names of ``python -m sim``)."""
+
+KIND_ALIASES = {"noise": "gaussian"}
+"""Other names accepted for a kind."""
+
+_ECU_KIND = {"gaussian": "noise"}  # sim.ecu.SensorAttack's own name for a kind, where it differs
+_KIND_OF_ECU = {v: k for k, v in _ECU_KIND.items()}
+
+_NON_NEGATIVE = {"gaussian": "a standard deviation (m/s)", "scale": "a factor"}
+
+DEFAULT_OUT = Path("out/demo")
+
+RRD_FOOTER_MAX_S = 300.0
+"""Longest drive whose ``.rrd`` gets a footer (its chunk index, for fast random access), s.
+rerun holds that index in memory until the file closes — measured 0.19 MB/s at 100 Hz, the
+demo's largest growth — so a longer drive goes without (``rerun rrd optimize`` adds one)."""
+
+
+class DemoOptionError(ValueError):
+    """A demo option is wrong; the message names the option (as on the command line) and why."""
 
 
 def demo_script() -> DriverScript:
@@ -49,19 +102,209 @@ def demo_script() -> DriverScript:
     )
 
 
-def parse_attack(text: str, start_s: float = 10.0) -> SensorAttack:
-    """``SENSOR:KIND:MAGNITUDE``, e.g. ``FL:bias:3`` or ``GNSS:ramp:0.5``."""
+def _kinds_text() -> str:
+    return " ".join(ATTACK_KINDS)
+
+
+def _finite(text: str, what: str, spec: str) -> float:
     try:
-        sensor, kind, magnitude = text.split(":")
-        return SensorAttack(sensor.upper(), kind, float(magnitude), start_s)
-    except ValueError as error:
-        raise ValueError(
-            f"--attack: expected SENSOR:KIND:MAGNITUDE, got {text!r} ({error})"
+        value = float(text)
+    except ValueError:
+        raise DemoOptionError(f"--attack: {what} {text!r} in {spec!r} is not a number") from None
+    if not math.isfinite(value):
+        raise DemoOptionError(f"--attack: {what} in {spec!r} must be finite, got {text!r}")
+    return value
+
+
+def parse_attack(text: str, start_s: float = ATTACK_START_S) -> SensorAttack:
+    """``SENSOR:KIND[:MAG][@START]``, e.g. ``FL:bias:3``, ``gnss:ramp:0.5@20``, ``RR:freeze``.
+
+    Sensor and kind in any case (:data:`SENSORS`, :data:`ATTACK_KINDS`; ``noise`` is taken for
+    ``gaussian``); MAG in the kind's unit, finite; START (s, default ``start_s``) >= 0.
+    Raises :class:`DemoOptionError` (a ValueError) naming ``--attack`` and what is wrong.
+    """
+    body, at, start_text = text.partition("@")
+    parts = body.split(":")
+    if len(parts) not in (2, 3) or not all(p.strip() for p in parts):
+        raise DemoOptionError(f"--attack: expected SENSOR:KIND:MAG (e.g. FL:bias:3), got {text!r}")
+    sensor = parts[0].strip().upper()
+    if sensor not in SENSORS:
+        raise DemoOptionError(
+            f"--attack: unknown sensor {parts[0]!r} in {text!r}; "
+            f"sensors: {' '.join(SENSORS)} (any case)"
+        )
+    kind = parts[1].strip().lower()
+    kind = KIND_ALIASES.get(kind, kind)
+    if kind not in ATTACK_KINDS:
+        raise DemoOptionError(
+            f"--attack: unknown kind {parts[1]!r} in {text!r}; kinds: {_kinds_text()} (any case)"
+        )
+    if len(parts) == 2 and kind != "freeze":
+        raise DemoOptionError(
+            f"--attack: {text!r} needs a magnitude: SENSOR:KIND:MAG, e.g. {sensor}:{kind}:3"
+        )
+    magnitude = _finite(parts[2], "magnitude", text) if len(parts) == 3 else 0.0
+    if kind in _NON_NEGATIVE and magnitude < 0.0:
+        raise DemoOptionError(
+            f"--attack: the magnitude of a {kind} attack is {_NON_NEGATIVE[kind]} and must be "
+            f">= 0, got {parts[2]!r} in {text!r}"
+        )
+    if at:
+        start_s = _finite(start_text, "start", text)
+    if not (math.isfinite(start_s) and start_s >= 0.0):
+        raise DemoOptionError(f"--attack: the start in {text!r} must be >= 0 s, got {start_s:g}")
+    try:
+        return SensorAttack(sensor, _ECU_KIND.get(kind, kind), magnitude, start_s)
+    except ValueError as error:  # what the simulated ECU refuses (e.g. |MAG| > 1000)
+        raise DemoOptionError(f"--attack: {text!r}: {error}") from None
+
+
+def attack_kind(attack: SensorAttack) -> str:
+    """The kind's name as the demo (and ``python -m sim``) calls it."""
+    return _KIND_OF_ECU.get(attack.kind, attack.kind)
+
+
+def describe_attack(attack: SensorAttack) -> str:
+    """E.g. ``FL bias +3 m/s from 10 s``."""
+    kind = attack_kind(attack)
+    m = attack.magnitude
+    what = {
+        "bias": f"bias {m:+g} m/s",
+        "ramp": f"ramp {m:+g} m/s per s",
+        "freeze": "freeze",
+        "gaussian": f"gaussian noise σ {m:g} m/s",
+        "scale": f"scale ×{m:g}",
+    }.get(kind, f"{kind} {m:g}")
+    return f"{attack.sensor} {what} from {attack.start_s:g} s"
+
+
+def _event_label(e: DriverEvent) -> str:
+    parts = []
+    if e.engage:
+        parts.append("engage")
+    if e.resume:
+        parts.append("resume")
+    if e.cancel:
+        parts.append("cancel")
+    if e.set_speed_mps is not None:
+        parts.append(f"set {e.set_speed_mps:g} m/s")
+    if e.driver_speed_mps is not None:
+        parts.append(f"driver aims {e.driver_speed_mps:g} m/s")
+    if e.grade_percent is not None:
+        parts.append(f"grade {e.grade_percent:g} %")
+    if e.extra_load_kg is not None:
+        parts.append(f"load +{e.extra_load_kg:g} kg")
+    if e.accel_s > 0.0:
+        parts.append(f"accelerator {e.accel_s:g} s")
+    if e.brake_s > 0.0:
+        parts.append(f"brake {e.brake_s:g} s")
+    return ", ".join(parts)
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    """A checked demo run (see :func:`demo_options`)."""
+
+    duration_s: float = 60.0
+    out_dir: Path = DEFAULT_OUT
+    attacks: tuple[SensorAttack, ...] = ()
+    seed: int = 0
+    record: bool = True
+    figure: bool = True
+
+    @property
+    def rrd_path(self) -> Path | None:
+        return self.out_dir / "demo.rrd" if self.record else None
+
+    @property
+    def png_path(self) -> Path | None:
+        return self.out_dir / "demo.png" if self.figure else None
+
+    @property
+    def rrd_footer(self) -> bool:
+        """Write the ``.rrd`` footer: only for drives up to :data:`RRD_FOOTER_MAX_S`."""
+        return self.duration_s <= RRD_FOOTER_MAX_S
+
+
+def _prepare_output(out_dir: Path, targets: Sequence[Path]) -> None:
+    """Make ``out_dir`` and make sure the ``targets`` in it can be written."""
+    if not targets:
+        return
+    if out_dir.exists() and not out_dir.is_dir():
+        raise DemoOptionError(f"--out: {out_dir} exists and is not a folder")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise DemoOptionError(
+            f"--out: cannot create the folder {out_dir}: {error.strerror or error}"
         ) from None
+    for path in targets:
+        if path.exists() and not path.is_file():
+            raise DemoOptionError(f"--out: {path} exists and is not a file")
+        if path.exists() and not os.access(path, os.W_OK):
+            raise DemoOptionError(f"--out: {path} exists and cannot be overwritten")
+    try:
+        with tempfile.TemporaryFile(dir=out_dir):
+            pass
+    except OSError as error:
+        raise DemoOptionError(
+            f"--out: cannot write in the folder {out_dir}: {error.strerror or error}"
+        ) from None
+
+
+def demo_options(
+    duration_s: float = 60.0,
+    *,
+    attacks: Sequence[str | SensorAttack] = (),
+    seed: int = 0,
+    out_dir: Path = DEFAULT_OUT,
+    record: bool = True,
+    figure: bool = True,
+) -> DemoOptions:
+    """Check the options of a run and prepare its output folder (created if missing, probed
+    for writing) — all before anything is driven. ``attacks``: ``--attack`` texts (see
+    :func:`parse_attack`) or attacks. Raises :class:`DemoOptionError`."""
+    duration = float(duration_s)
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise DemoOptionError(
+            f"--duration: must be a finite number of seconds > 0, got {duration_s}"
+        )
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise DemoOptionError(f"--seed: must be an integer >= 0, got {seed!r}")
+    parsed = tuple(a if isinstance(a, SensorAttack) else parse_attack(a) for a in attacks)
+    for a in parsed:  # a SensorAttack checks its own magnitude and start
+        if a.start_s >= duration:
+            kind = attack_kind(a)
+            raise DemoOptionError(
+                f"--attack: {describe_attack(a)} would start after the drive ends "
+                f"(--duration {duration:g}); start it earlier, e.g. "
+                f"{a.sensor}:{kind}:{a.magnitude:g}@{max(0.0, duration / 2):g}"
+            )
+    options = DemoOptions(duration, Path(out_dir), parsed, seed, record, figure)
+    targets = [p for p in (options.rrd_path, options.png_path) if p is not None]
+    _prepare_output(options.out_dir, targets)
+    return options
 
 
 @dataclass(frozen=True)
 class DemoSummary:
+    """What the demo prints at the end.
+
+    Attributes:
+        duration_s: the drive asked for, s; driven_s: the drive driven, s (less when stopped).
+        ticks: service ticks run; engaged_share: share of them engaged.
+        rms_error_mps, max_error_mps: truth − reference over the settled engaged ticks, m/s.
+        trusted_share: per sensor, the share of ticks fusion trusted it.
+        overruns, jitter_p99_ms: the loop's missed deadlines and 99th-percentile lateness.
+        rrd_path, png_path: what was written (None: not written).
+        ride: the ride metrics (None: fewer than 2 ticks, or see ``notes``).
+        stopped_by: what ended the drive early (e.g. ``SIGINT``), None when it ran its time.
+        notes: further lines to print.
+        figure_error: why the figure could not be written, None when it was (or not asked).
+        failure: the exception that ended the drive (the service logged it and sent its
+            inactive request first), None after a clean end.
+    """
+
     duration_s: float
     ticks: int
     engaged_share: float
@@ -73,170 +316,233 @@ class DemoSummary:
     rrd_path: Path | None
     png_path: Path | None
     ride: RideMetrics | None = None
+    driven_s: float = math.nan
+    stopped_by: str | None = None
+    notes: tuple[str, ...] = field(default_factory=tuple)
+    figure_error: str | None = None
+    failure: str | None = None
 
     def lines(self) -> list[str]:
-        trusted = ", ".join(f"{k} {v:.2f}" for k, v in self.trusted_share.items())
-        out = [
-            f"demo: {self.duration_s:g} s, {self.ticks} ticks, engaged {self.engaged_share:.0%}",
-            f"  tracking error vs the shaped reference (engaged, {SETTLE_S:g} s after each "
-            f"change excluded): rms {self.rms_error_mps:.3f} m/s, max {self.max_error_mps:.3f} m/s",
-            *(
-                ["  the ride, judged on the true speed (transitions included):"]
-                + [f"  {line}" for line in self.ride.lines()]
-                if self.ride is not None
-                else []
-            ),
-            f"  share of ticks each sensor was trusted: {trusted}",
-            f"  loop: {self.overruns} overruns, p99 jitter {self.jitter_p99_ms:.2f} ms",
-        ]
+        if self.ticks == 0:
+            out = [
+                f"demo: stopped by {self.stopped_by or 'request'} before the first tick; "
+                "nothing was driven"
+            ]
+        else:
+            if self.stopped_by is not None:
+                head = (
+                    f"demo: stopped by {self.stopped_by} after {self.driven_s:.1f} s "
+                    f"of {self.duration_s:g} s"
+                )
+            else:
+                head = f"demo: {self.duration_s:g} s"
+            trusted = ", ".join(f"{k} {v:.2f}" for k, v in self.trusted_share.items())
+            out = [
+                f"{head}, {self.ticks} ticks, engaged {self.engaged_share:.0%}",
+                f"  tracking error vs the shaped reference (engaged, {SETTLE_S:g} s after each "
+                f"change excluded): rms {_mps(self.rms_error_mps)}, "
+                f"max {_mps(self.max_error_mps)}",
+                *(
+                    ["  the ride, judged on the true speed (transitions included):"]
+                    + [f"  {line}" for line in self.ride.lines()]
+                    if self.ride is not None
+                    else []
+                ),
+                *(f"  {note}" for note in self.notes),
+                f"  share of ticks each sensor was trusted: {trusted}",
+                f"  loop: {self.overruns} overruns, p99 jitter {self.jitter_p99_ms:.2f} ms",
+            ]
         if self.rrd_path is not None:
             out.append(f"  rerun recording: {self.rrd_path}")
         if self.png_path is not None:
             out.append(f"  figure: {self.png_path}")
+        if self.figure_error is not None:
+            out.append(f"  no figure: {self.figure_error}")
         return out
+
+
+def _drive_text(until_s: float) -> str:
+    """What happens in the demo's drive up to ``until_s`` (s), in a few words."""
+    seen: list[str] = []
+    for e in demo_script().events:
+        if e.time_s > until_s:
+            break
+        words = (
+            ("engagement" if e.engage else None),
+            ("hill" if e.grade_percent is not None else None),
+            ("load" if e.extra_load_kg is not None else None),
+            ("set-speed change" if e.set_speed_mps is not None and not e.engage else None),
+            ("override" if e.accel_s > 0.0 or e.brake_s > 0.0 else None),
+        )
+        seen += [w for w in words if w is not None and w not in seen]
+    return ", ".join(seen) or "driving by hand"
+
+
+def _mps(value: float) -> str:
+    return f"{value:.3f} m/s" if math.isfinite(value) else "n/a m/s"
+
+
+def demo_title(options: DemoOptions, driven_s: float, stopped_by: str | None) -> str:
+    """The figure's title: the drive, the attacks and the seed."""
+    attacks = "; ".join(f"attack {describe_attack(a)}" for a in options.attacks) or "no attack"
+    drive = f"{options.duration_s:g} s drive"
+    if stopped_by is not None:
+        drive += f" (stopped by {stopped_by} after {driven_s:.1f} s)"
+    until = driven_s if math.isfinite(driven_s) else options.duration_s
+    return f"rpic-can demo: {drive}: {_drive_text(until)}\n{attacks}; seed {options.seed}"
+
+
+class Demo:
+    """One demo drive: :meth:`run` it; :meth:`stop` ends it early (from any thread or a signal
+    handler), after which :meth:`run` still returns the summary of what was driven."""
+
+    def __init__(self, options: DemoOptions) -> None:
+        self.options = options
+        self.stopped_by: str | None = None
+        self._service: CruiseService | None = None
+        self.recorder: DemoRecorder | None = None
+
+    def stop(self, reason: str = "request") -> None:
+        """End the drive after the current tick; ``reason`` is named in the summary."""
+        if self.stopped_by is None:
+            self.stopped_by = reason
+        service = self._service
+        if service is not None:
+            service.stop()
+
+    def run(self) -> DemoSummary:
+        """Drive (in real time), then write the figure and return the summary."""
+        o = self.options
+        channel = f"rpic-demo-{os.getpid()}-{threading.get_ident()}-{id(self)}"
+        rrd = o.rrd_path
+        sink = TelemetrySinkConfig(save_path=rrd, file_footer=o.rrd_footer)
+        config = ServiceConfig.model_validate(
+            {"bus": {"interface": "virtual", "channel": channel}}
+        ).model_copy(update={"telemetry": sink})
+        recorder = DemoRecorder(
+            config.loop.tick_s,
+            accel_max_mps2=config.reference.envelope_accel_mps2,
+            decel_max_mps2=config.reference.envelope_decel_mps2,
+            settle_s=SETTLE_S,
+        )
+        self.recorder = recorder
+        ecu = VehicleEcu(demo_script(), attacks=o.attacks, seed=o.seed)
+        ecu_bus = can.Bus(interface="virtual", channel=channel)
+        service_bus = can.Bus(interface="virtual", channel=channel)
+
+        def collect(result: TickResult) -> None:
+            # float reads of the ECU thread's state: safe across threads
+            recorder.add(result, ecu.vehicle.speed_mps, ecu.time_s)
+
+        stop = threading.Event()
+        ecu_thread = threading.Thread(
+            target=run_realtime,
+            args=(ecu, ecu_bus, o.duration_s + 1.0),
+            kwargs={"stop": stop},
+            name="vehicle-ecu",
+            daemon=True,
+        )
+        service = CruiseService(config, service_bus, notifier=Notifier({}), on_tick=collect)
+        self._service = service
+        if self.stopped_by is not None:
+            service.stop()
+        ecu_thread.start()
+        failure: str | None = None
+        try:
+            service.run(o.duration_s)
+        except Exception as error:  # logged by the service, after its inactive request
+            failure = f"{type(error).__name__}: {error}"
+            self.stopped_by = self.stopped_by or "an internal error"
+        finally:
+            stop.set()
+            ecu_thread.join(timeout=5.0)
+            service_bus.shutdown()
+            ecu_bus.shutdown()
+        png, figure_error = self._draw(recorder)
+        summary = summarise(recorder, service, o, png, self.stopped_by, figure_error)
+        return replace(summary, failure=failure)
+
+    def _draw(self, recorder: DemoRecorder) -> tuple[Path | None, str | None]:
+        o = self.options
+        path = o.png_path
+        if path is None:
+            return None, None
+        if recorder.ticks == 0:
+            return None, None  # nothing to draw; the summary says no tick was driven
+        from sim.demo_figure import demo_figure, save_demo_figure
+
+        fig = demo_figure(
+            recorder,
+            title=demo_title(o, recorder.driven_s, self.stopped_by),
+            attack_marks=[(a.start_s, f"attack: {describe_attack(a)}") for a in o.attacks],
+            event_marks=[
+                (e.time_s, _event_label(e))
+                for e in demo_script().events
+                if e.time_s <= recorder.end_vehicle_s
+            ],
+            attacked=sorted({a.sensor for a in o.attacks}),
+        )
+        try:
+            save_demo_figure(fig, path)
+        except OSError as error:
+            return None, f"cannot write {path}: {error.strerror or error}"
+        return path, None
+
+
+def summarise(
+    recorder: DemoRecorder,
+    service: CruiseService,
+    options: DemoOptions,
+    png: Path | None,
+    stopped_by: str | None,
+    figure_error: str | None = None,
+) -> DemoSummary:
+    """The summary of a drive from its record and the service's loop statistics."""
+    import numpy as np
+
+    jitter = np.array(service.stats.jitter_s) * 1e3
+    notes: list[str] = []
+    if recorder.ride_problem is not None:
+        notes.append(f"the ride: not judged ({recorder.ride_problem})")
+    elif recorder.ticks and not recorder.ride.jerk_p99_exact:
+        notes.append("(jerk p99 from a histogram past the exact samples kept: within 0.05 %)")
+    rrd = options.rrd_path
+    if rrd is not None and not options.rrd_footer:
+        notes.append(
+            f"(the .rrd has no footer on drives over {RRD_FOOTER_MAX_S:g} s, to keep memory "
+            "bounded: `rerun rrd optimize` adds one)"
+        )
+    return DemoSummary(
+        duration_s=options.duration_s,
+        ticks=recorder.ticks,
+        engaged_share=recorder.engaged_share,
+        rms_error_mps=recorder.settled_rms_mps,
+        max_error_mps=recorder.settled_max_mps,
+        trusted_share=recorder.trusted_share,
+        overruns=service.stats.overruns,
+        jitter_p99_ms=float(np.percentile(jitter, 99)) if jitter.size else math.nan,
+        rrd_path=rrd if rrd is not None and rrd.exists() else None,
+        png_path=png,
+        ride=recorder.ride_metrics(),
+        driven_s=recorder.driven_s,
+        stopped_by=stopped_by,
+        notes=tuple(notes),
+        figure_error=figure_error,
+    )
 
 
 def run_demo(
     duration_s: float = 60.0,
     *,
-    out_dir: Path = Path("out/demo"),
+    out_dir: Path = DEFAULT_OUT,
     attacks: tuple[SensorAttack, ...] = (),
     seed: int = 0,
     record: bool = True,
     figure: bool = True,
 ) -> DemoSummary:
-    """Run the demo for ``duration_s`` real seconds and summarise it."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    channel = f"rpic-demo-{os.getpid()}-{threading.get_ident()}"
-    rrd = out_dir / "demo.rrd" if record else None
-    config = ServiceConfig.model_validate(
-        {"bus": {"interface": "virtual", "channel": channel}}
-    ).model_copy(update={"telemetry": TelemetrySinkConfig(save_path=rrd, file_footer=True)})
-    ecu = VehicleEcu(demo_script(), attacks=attacks, seed=seed)
-    ecu_bus = can.Bus(interface="virtual", channel=channel)
-    service_bus = can.Bus(interface="virtual", channel=channel)
-    rows: list[tuple[TickResult, float]] = []
-
-    def collect(result: TickResult) -> None:
-        rows.append((result, ecu.vehicle.speed_mps))  # a float read: safe across threads
-
-    stop = threading.Event()
-    ecu_thread = threading.Thread(
-        target=run_realtime,
-        args=(ecu, ecu_bus, duration_s + 1.0),
-        kwargs={"stop": stop},
-        name="vehicle-ecu",
-        daemon=True,
+    """Check the options (:class:`DemoOptionError`), run the demo for ``duration_s`` real
+    seconds and summarise it."""
+    options = demo_options(
+        duration_s, attacks=attacks, seed=seed, out_dir=out_dir, record=record, figure=figure
     )
-    service = CruiseService(config, service_bus, notifier=Notifier({}), on_tick=collect)
-    ecu_thread.start()
-    try:
-        service.run(duration_s)
-    finally:
-        stop.set()
-        ecu_thread.join(timeout=5.0)
-        service_bus.shutdown()
-        ecu_bus.shutdown()
-    png = out_dir / "demo.png" if figure else None
-    if png is not None:
-        plot_demo(rows, png)
-    return summarise(rows, service, duration_s, rrd, png)
-
-
-def _settled(rows: list[tuple[TickResult, float]]) -> np.ndarray:
-    """Ticks engaged for at least SETTLE_S and SETTLE_S past any set-speed change."""
-    keep = np.zeros(len(rows), dtype=bool)
-    since = -math.inf
-    last_set = math.nan
-    for i, (r, _) in enumerate(rows):
-        if r.state is not GateState.ENGAGED or r.set_speed_mps != last_set:
-            since = r.time_s
-            last_set = r.set_speed_mps
-        keep[i] = r.state is GateState.ENGAGED and r.time_s - since >= SETTLE_S
-    return keep
-
-
-def summarise(
-    rows: list[tuple[TickResult, float]],
-    service: CruiseService,
-    duration_s: float,
-    rrd: Path | None,
-    png: Path | None,
-) -> DemoSummary:
-    if not rows:
-        raise RuntimeError("the demo ran no tick")
-    engaged = np.array([r.state is GateState.ENGAGED for r, _ in rows])
-    keep = _settled(rows)
-    errors = np.array([truth - r.reference_mps for r, truth in rows])[keep]
-    sensors = rows[0][0].sensors
-    trusted = np.array([r.trusted for r, _ in rows], dtype=float)
-    jitter = np.array(service.stats.jitter_s) * 1e3
-    tick_s = service.config.loop.tick_s
-    ride = ride_metrics(
-        RideTrace.from_columns(
-            tick_s=tick_s,
-            true_speed_mps=[truth for _, truth in rows],
-            reference_mps=[r.reference_mps for r, _ in rows],
-            set_speed_mps=[r.set_speed_mps for r, _ in rows],
-            engaged=engaged,
-            request_nm=[r.command.torque_nm for r, _ in rows],
-        ),
-        accel_max_mps2=service.config.reference.envelope_accel_mps2,
-        decel_max_mps2=service.config.reference.envelope_decel_mps2,
-    )
-    return DemoSummary(
-        duration_s=duration_s,
-        ticks=len(rows),
-        engaged_share=float(engaged.mean()),
-        rms_error_mps=float(np.sqrt(np.mean(errors**2))) if errors.size else math.nan,
-        max_error_mps=float(np.max(np.abs(errors))) if errors.size else math.nan,
-        trusted_share={s: float(trusted[:, i].mean()) for i, s in enumerate(sensors)},
-        overruns=service.stats.overruns,
-        jitter_p99_ms=float(np.percentile(jitter, 99)) if jitter.size else math.nan,
-        rrd_path=rrd,
-        png_path=png,
-        ride=ride,
-    )
-
-
-def plot_demo(rows: list[tuple[TickResult, float]], path: Path) -> None:
-    """Speeds, torque, trusted sensors, α and state, one panel each."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t = np.array([r.time_s for r, _ in rows])
-    t -= t[0]
-    fig, ax = plt.subplots(5, 1, figsize=(10, 11), sharex=True)
-    ax[0].plot(t, [truth for _, truth in rows], label="true speed", lw=1.5)
-    ax[0].plot(t, [r.estimate_mps for r, _ in rows], label="fused estimate", lw=0.8)
-    ax[0].plot(t, [r.reference_mps for r, _ in rows], "--", label="shaped reference")
-    ax[0].plot(t, [r.set_speed_mps for r, _ in rows], ":", label="set speed")
-    ax[0].set_ylabel("speed [m/s]")
-    ax[0].legend(loc="lower right", fontsize=8)
-    ax[1].plot(t, [r.command.torque_nm for r, _ in rows], label="request")
-    ax[1].plot(t, [r.applied_nm for r, _ in rows], label="applied")
-    ax[1].set_ylabel("torque [N·m]")
-    ax[1].legend(loc="upper right", fontsize=8)
-    sensors = rows[0][0].sensors
-    for i, _s in enumerate(sensors):
-        on = np.array([r.trusted[i] for r, _ in rows])
-        ax[2].plot(t[on], np.full(on.sum(), i + 1), "|", ms=4)
-    ax[2].set_yticks(range(1, len(sensors) + 1), sensors)
-    ax[2].set_ylabel("trusted")
-    ax[3].plot(t, [r.alpha for r, _ in rows], label="α used")
-    ax[3].plot(
-        t,
-        [r.alpha_bound if r.alpha_bound is not None else np.nan for r, _ in rows],
-        ":",
-        label="Prop. 3 bound",
-    )
-    ax[3].set_ylabel("α per period")
-    ax[3].legend(loc="lower right", fontsize=8)
-    ax[4].plot(t, [int(r.state) for r, _ in rows], drawstyle="steps-post")
-    ax[4].set_yticks([s.value for s in GateState], [s.name.lower() for s in GateState])
-    ax[4].set_xlabel("time [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    return Demo(options).run()
