@@ -29,6 +29,7 @@ from rpic_can.config import ServiceConfig, TelemetrySinkConfig
 from rpic_can.cruise import TickResult
 from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService
+from rpic_can.telemetry import RERUN_MISSING, rerun_available
 from sim.demo_trace import DemoRecorder
 from sim.ecu import DriverEvent, DriverScript, SensorAttack, VehicleEcu, run_realtime
 from sim.ride import RideMetrics
@@ -280,6 +281,8 @@ def demo_options(
                 f"(--duration {duration:g}); start it earlier, e.g. "
                 f"{a.sensor}:{kind}:{a.magnitude:g}@{max(0.0, duration / 2):g}"
             )
+    if record and not rerun_available():
+        raise DemoOptionError(f"--no-rrd or install it: {RERUN_MISSING}")
     options = DemoOptions(duration, Path(out_dir), parsed, seed, record, figure)
     targets = [p for p in (options.rrd_path, options.png_path) if p is not None]
     _prepare_output(options.out_dir, targets)

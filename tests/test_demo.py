@@ -515,3 +515,15 @@ def test_the_figure_has_a_title_raw_readings_attack_marker_and_faults(tmp_path: 
     fig.savefig(path)
     assert path.stat().st_size > 10_000
     assert demo_module.describe_attack(attack) in title
+
+
+def test_without_rerun_the_demo_says_how_to_install_it_or_to_pass_no_rrd(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """issue 13: plain `pip install .` made the demo die with ModuleNotFoundError: rerun."""
+    import sim.demo as demo_module
+
+    monkeypatch.setattr(demo_module, "rerun_available", lambda: False)
+    with pytest.raises(demo_module.DemoOptionError, match=r"--no-rrd or install it: .*pip install"):
+        demo_module.demo_options(5.0, out_dir=tmp_path)
+    assert demo_module.demo_options(5.0, out_dir=tmp_path, record=False).rrd_path is None
