@@ -36,7 +36,7 @@ __all__ = ["register", "run"]
 #: The shortest ``--tick``, s: a Python loop cannot keep real time at a finer step.
 MIN_TICK_S = 0.001
 #: The compromised-sensor kinds of ``--attack`` (see :class:`sim.ecu.SensorAttack`).
-ATTACK_KINDS = ("bias", "ramp", "freeze", "noise", "scale")
+ATTACK_KINDS = ("bias", "ramp", "freeze", "gaussian", "scale")
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -108,7 +108,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="SENSOR:KIND:MAG",
         help="a compromised sensor inside the ECU (from t=0), e.g. FL:bias:2 (repeatable); "
         f"SENSOR one of: {' '.join((*WHEELS, 'GNSS'))}; KIND one of: "
-        f"{' '.join(ATTACK_KINDS)} (bias in m/s, ramp in m/s per s, noise: std in m/s >= 0, "
+        f"{' '.join(ATTACK_KINDS)} (bias in m/s, ramp in m/s per s, gaussian: std in m/s >= 0, "
         "scale: a factor)",
     )
     p.set_defaults(func=run)
@@ -135,8 +135,8 @@ def _parse_attack(text: str) -> SensorAttack:
     attack = parse_attack(text, start_s=0.0)
     if not math.isfinite(attack.magnitude):
         raise ValueError(f"--attack: MAG must be a finite number, got {text!r}")
-    if attack.kind == "noise" and attack.magnitude < 0:
-        raise ValueError(f"--attack: a noise MAG is a standard deviation, >= 0, got {text!r}")
+    if attack.kind == "gaussian" and attack.magnitude < 0:
+        raise ValueError(f"--attack: a gaussian MAG is a standard deviation, >= 0, got {text!r}")
     return attack
 
 

@@ -70,9 +70,6 @@ ATTACK_KINDS: dict[str, str] = {
 KIND_ALIASES = {"noise": "gaussian"}
 """Other names accepted for a kind."""
 
-_ECU_KIND = {"gaussian": "noise"}  # sim.ecu.SensorAttack's own name for a kind, where it differs
-_KIND_OF_ECU = {v: k for k, v in _ECU_KIND.items()}
-
 _NON_NEGATIVE = {"gaussian": "a standard deviation (m/s)", "scale": "a factor"}
 
 DEFAULT_OUT = Path("out/demo")
@@ -155,14 +152,14 @@ def parse_attack(text: str, start_s: float = ATTACK_START_S) -> SensorAttack:
     if not (math.isfinite(start_s) and start_s >= 0.0):
         raise DemoOptionError(f"--attack: the start in {text!r} must be >= 0 s, got {start_s:g}")
     try:
-        return SensorAttack(sensor, _ECU_KIND.get(kind, kind), magnitude, start_s)
+        return SensorAttack(sensor, kind, magnitude, start_s)
     except ValueError as error:  # what the simulated ECU refuses (e.g. |MAG| > 1000)
         raise DemoOptionError(f"--attack: {text!r}: {error}") from None
 
 
 def attack_kind(attack: SensorAttack) -> str:
     """The kind's name as the demo (and ``python -m sim``) calls it."""
-    return _KIND_OF_ECU.get(attack.kind, attack.kind)
+    return attack.kind
 
 
 def describe_attack(attack: SensorAttack) -> str:

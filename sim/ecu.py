@@ -123,8 +123,9 @@ class SensorAttack:
     """A compromised sensor: well-formed frames, false values.
 
     ``kind``: ``bias`` (adds ``magnitude`` m/s), ``ramp`` (adds ``magnitude`` m/s per second
-    since ``start_s``), ``freeze`` (repeats the value at ``start_s``), ``noise`` (adds zero-mean
-    noise of std ``magnitude``), ``scale`` (multiplies by ``magnitude``).
+    since ``start_s``), ``freeze`` (repeats the value at ``start_s``), ``gaussian`` (adds
+    zero-mean noise of std ``magnitude``; ``noise`` is accepted for it), ``scale`` (multiplies
+    by ``magnitude``). The names are those of :mod:`sim.attacks` and ``rpic-can demo``.
     """
 
     sensor: str
@@ -135,8 +136,10 @@ class SensorAttack:
     def __post_init__(self) -> None:
         if self.sensor not in (*WHEELS, "GNSS"):
             raise ValueError(f"sensor: expected one of FL FR RL RR GNSS, got {self.sensor!r}")
-        if self.kind not in ("bias", "ramp", "freeze", "noise", "scale"):
-            raise ValueError(f"kind: expected bias|ramp|freeze|noise|scale, got {self.kind!r}")
+        if self.kind == "noise":
+            object.__setattr__(self, "kind", "gaussian")  # the older name, kept as an alias
+        if self.kind not in ("bias", "ramp", "freeze", "gaussian", "scale"):
+            raise ValueError(f"kind: expected bias|ramp|freeze|gaussian|scale, got {self.kind!r}")
         m = self.magnitude
         if isinstance(m, bool) or not isinstance(m, int | float) or not math.isfinite(m):
             raise ValueError(f"magnitude: must be a finite number, got {m!r}")
@@ -145,7 +148,7 @@ class SensorAttack:
                 f"magnitude: {m:g} is beyond ±{MAX_ATTACK_MAGNITUDE:g} (m/s, m/s per s, or a "
                 "factor): no speed frame can carry what it would make"
             )
-        if self.kind == "noise" and m < 0:
+        if self.kind == "gaussian" and m < 0:
             raise ValueError(f"magnitude: a noise std must be >= 0, got {m:g}")
         if isinstance(self.start_s, bool) or not math.isfinite(self.start_s) or self.start_s < 0:
             raise ValueError(f"start_s: must be a finite time >= 0 s, got {self.start_s!r}")
@@ -297,7 +300,7 @@ class VehicleEcu:
                 value += a.magnitude * (self.time_s - a.start_s)
             elif a.kind == "freeze":
                 value = self._frozen.setdefault(sensor, value)
-            elif a.kind == "noise":
+            elif a.kind == "gaussian":
                 value += float(self.rng.normal(0.0, a.magnitude))
             elif a.kind == "scale":
                 value *= a.magnitude
