@@ -166,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m sim",
         description="Simulate the paper's Section 5, compare methods, run the vehicle ECU.",
     )
+    from rpic_can import __version__
+
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for register in commands():
         register(sub)

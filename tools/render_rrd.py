@@ -217,22 +217,62 @@ def render(path: Path, png: Path, title: str | None = None) -> None:
     plt.close(fig)
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    """Exit 0 done, 2 a bad argument or an input that is not an .rrd (one line, no traceback)."""
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     sub = parser.add_subparsers(dest="command", required=True)
-    rec = sub.add_parser("record", help="record a cruise-attack run")
-    rec.add_argument("rrd", type=Path)
-    rec.add_argument("--steps", type=int, default=200)
-    rec.add_argument("--seed", type=int, default=1)
-    ren = sub.add_parser("render", help="render an .rrd to a PNG")
-    ren.add_argument("rrd", type=Path)
-    ren.add_argument("png", type=Path)
-    ren.add_argument("--title", default=None)
+    rec = sub.add_parser(
+        "record",
+        help="record a cruise-attack run",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    rec.add_argument("rrd", type=Path, help="the .rrd file to write")
+    rec.add_argument("--steps", type=_positive_int, default=200, help="control periods")
+    rec.add_argument("--seed", type=_seed, default=1, help="noise seed")
+    ren = sub.add_parser(
+        "render",
+        help="render an .rrd to a PNG",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    ren.add_argument("rrd", type=Path, help="the recording to read")
+    ren.add_argument("png", type=Path, help="the figure to write")
+    ren.add_argument("--title", default=None, help="figure title (default: the file name)")
     args = parser.parse_args(argv)
-    if args.command == "record":
-        record(args.rrd, args.steps, args.seed)
-    else:
-        render(args.rrd, args.png, args.title)
+    try:
+        if args.command == "record":
+            if args.rrd.is_dir():
+                parser.error(f"rrd: {args.rrd} is a directory")
+            record(args.rrd, args.steps, args.seed)
+        else:
+            if not args.rrd.is_file():
+                what = "is a directory" if args.rrd.is_dir() else "does not exist"
+                parser.error(f"rrd: {args.rrd} {what}")
+            render(args.rrd, args.png, args.title)
+    except (ValueError, RuntimeError, OSError) as error:  # rerun's reader: not an .rrd
+        print(f"render_rrd.py: {args.command}: {error}", file=sys.stderr)
+        return 2
     return 0
 
 
