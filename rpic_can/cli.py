@@ -3,6 +3,16 @@
 Exit codes: 0 success (including a clean stop on SIGTERM/SIGINT), 1 runtime failure (an
 internal error in the loop, after the inactive request was sent; ``replay --check``: a tick
 differs), 2 usage or configuration error, or a missing or malformed log (nothing was started).
+
+``replay`` in particular: 0 done (with ``--check``: every compared tick equal); 1 ``--check``
+found a tick that differs, or the ``--out`` file could not be written to the end; 2 a bad
+option, a missing, empty, directory or malformed log (journal timestamps going back, a plain
+``candump`` log without ``-L``, …), a log with no tick in it, or ``--check`` with nothing to
+compare (a bus log without the daemon's requests): one line on stderr names the file or option
+and why. A last line cut short is a warning (stderr, and counted in the summary), not an error.
+When the reader of stdout goes away (``rpic-can replay J | head``) the CSV stops quietly with
+exit 141 (128 + SIGPIPE, what a shell reports for ``cat`` or ``seq`` in its place); with
+``--check`` or ``--out`` the exit status stays the verdict. Ctrl-C: 130.
 """
 
 from __future__ import annotations
@@ -12,6 +22,7 @@ import csv
 import json
 import logging
 import math
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -19,36 +30,84 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
 if TYPE_CHECKING:
-    from rpic_can.replay import Replay, ReplaySummary, ReplayTick
+    from collections.abc import Iterable
+
+    from rpic_can.replay import BusLog, BusTicks, Replay, ReplaySummary, ReplayTick
 
 __all__ = ["main"]
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
 
 
+_SYSLOG_PRIORITY = {
+    logging.DEBUG: 7,
+    logging.INFO: 6,
+    logging.WARNING: 4,
+    logging.ERROR: 3,
+    logging.CRITICAL: 2,
+}
+"""sd-daemon(3) priority of each logging level (journald reads a ``<N>`` line prefix)."""
+
+
+class _JournaldFormatter(logging.Formatter):
+    """Prefixes each line with its syslog priority ``<N>``, so that journald files an error as
+    an error (``journalctl -p err``), not as the stream's default level (info)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        priority = _SYSLOG_PRIORITY.get(record.levelno, 6 if record.levelno < 30 else 3)
+        return "\n".join(f"<{priority}>{line}" for line in super().format(record).splitlines())
+
+
+def under_journald() -> bool:
+    """True when stderr is a journald stream (systemd sets ``JOURNAL_STREAM`` to its
+    ``device:inode``; a redirected stderr no longer matches it)."""
+    stream = os.environ.get("JOURNAL_STREAM", "")
+    try:
+        device, inode = (int(part) for part in stream.split(":"))
+        info = os.fstat(sys.stderr.fileno())
+    except (ValueError, OSError):
+        return False
+    return (info.st_dev, info.st_ino) == (device, inode)
+
+
 def _setup_logging(verbose: bool) -> None:
     # One line per state change or fault; no timestamps: journald adds its own.
-    logging.basicConfig(
-        level=logging.DEBUG if verbose else logging.INFO,
-        format="%(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
+    fmt = "%(levelname)s %(name)s: %(message)s"
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_JournaldFormatter(fmt) if under_journald() else logging.Formatter(fmt))
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, handlers=[handler])
 
 
 def _cmd_check_config(args: argparse.Namespace) -> int:
+    """Validate the file, then make every start-up check of ``run`` that needs no bus."""
     from rpic_can.config import ConfigError, load_config
+    from rpic_can.service import preflight
 
     try:
         config = load_config(args.config)
     except ConfigError as error:
         print(error, file=sys.stderr)
         return EXIT_USAGE
+    try:
+        warnings = preflight(config)
+    except (ValueError, RuntimeError, OSError) as error:
+        print(f"{args.config}: run would not start: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    for warning in warnings:
+        print(f"{args.config}: warning: {warning}", file=sys.stderr)
     print(
         f"{args.config}: ok ({config.bus.interface} {config.bus.channel}, "
         f"{config.loop.rate_hz:g} Hz, control every {config.loop.control_period_s:g} s, "
         f"sensors {' '.join(config.sensor_names)})"
+        + (f", {len(warnings)} warning(s)" if warnings else "")
     )
     return EXIT_OK
+
+
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT)
+"""Signals that end ``run`` cleanly: the loop stops after its tick and sends the inactive
+request. (SIGHUP usually means "reload": this daemon has nothing to reload and stops, so that
+a hang-up never leaves an active request behind.)"""
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -66,7 +125,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except (OSError, ValueError, RuntimeError) as error:
         print(f"cannot start: {error}", file=sys.stderr)
         return EXIT_FAILURE
-    for sig in (signal.SIGTERM, signal.SIGINT):
+    except Exception as error:  # never a silent exit (systemd would restart it in a loop)
+        logging.getLogger("rpic_can").exception("cannot start: %s", error)
+        return EXIT_FAILURE
+    for sig in STOP_SIGNALS:
         signal.signal(sig, lambda *_: service.stop())
     try:
         service.run(args.duration)
@@ -76,25 +138,60 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from sim.demo import parse_attack, run_demo
+    # SIGINT (Ctrl-C), SIGTERM and SIGHUP end the drive cleanly: the service sends its inactive
+    # request and closes the recording, and the summary and figure of what was driven follow;
+    # exit 0, as for `run`. The handlers go in first: a signal during the imports is not lost.
+    from collections.abc import Callable
 
+    received: list[str] = []
+    stoppers: list[Callable[[str], None]] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        received.append(signal.Signals(signum).name)
+        for stop in stoppers:
+            stop(received[0])
+
+    # A signal ignored on entry (SIGHUP under nohup, SIGINT in a background job) stays ignored.
+    handled = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    previous = {
+        sig: signal.signal(sig, on_signal)
+        for sig in handled
+        if signal.getsignal(sig) is not signal.SIG_IGN
+    }
     try:
-        attacks = tuple(parse_attack(a) for a in args.attack)
-    except ValueError as error:
-        print(error, file=sys.stderr)
-        return EXIT_USAGE
-    if args.duration <= 0:
-        print(f"--duration: must be > 0, got {args.duration}", file=sys.stderr)
-        return EXIT_USAGE
-    summary = run_demo(
-        args.duration,
-        out_dir=args.out,
-        attacks=attacks,
-        seed=args.seed,
-        record=not args.no_rrd,
-        figure=not args.no_png,
-    )
+        from sim.demo import Demo, DemoOptionError, demo_options
+
+        try:
+            options = demo_options(
+                args.duration,
+                attacks=args.attack,
+                seed=args.seed,
+                out_dir=args.out,
+                record=not args.no_rrd,
+                figure=not args.no_png,
+            )
+        except DemoOptionError as error:
+            print(f"rpic-can demo: {error}", file=sys.stderr)
+            return EXIT_USAGE
+        demo = Demo(options)
+        stoppers.append(demo.stop)
+        if received:
+            demo.stop(received[0])
+        summary = demo.run()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     print("\n".join(summary.lines()))
+    if summary.failure is not None:
+        print(
+            f"rpic-can demo: the drive ended on an internal error (logged above; the inactive "
+            f"request was sent): {summary.failure}",
+            file=sys.stderr,
+        )
+        return EXIT_FAILURE
+    if summary.figure_error is not None:
+        print(f"rpic-can demo: --out: {summary.figure_error}", file=sys.stderr)
+        return EXIT_FAILURE
     return EXIT_OK
 
 
@@ -106,8 +203,12 @@ def _is_journal(path: Path) -> bool:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
+    from itertools import chain
+
+    from tqdm import tqdm
+
     from rpic_can.config import ConfigError, ServiceConfig, load_config
-    from rpic_can.journal import JournalError, read_journal
+    from rpic_can.journal import Journal, JournalError, read_journal
     from rpic_can.replay import (
         BusLogError,
         has_torque_requests,
@@ -116,67 +217,202 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         replay_journal,
     )
 
+    broken_pipe = 128 + signal.SIGPIPE  # what a shell reports for a tool killed by SIGPIPE
+    interrupted = 128 + signal.SIGINT
     out: Path | None = args.out
-    if out is not None and out.suffix not in (".csv", ".jsonl"):
-        print(f"--out: expected a .csv or .jsonl file, got {out}", file=sys.stderr)
-        return EXIT_USAGE
     logs: list[Path] = args.log
+    problem = _replay_usage_problem(args)
+    if problem is not None:
+        print(problem, file=sys.stderr)
+        return EXIT_USAGE
     config: ServiceConfig | None = None
+    journal: Journal | None = None
+    bus_log: BusLog | None = None
+    bus_ticks = ""
     try:
         if args.config is not None:
-            config = load_config(args.config)
+            try:
+                config = load_config(args.config)
+            except ConfigError as error:
+                print(f"--config: {error}", file=sys.stderr)
+                return EXIT_USAGE
         if all(_is_journal(p) for p in logs):
-            replay = replay_journal(read_journal(logs), config)
-        elif len(logs) == 1:
+            journal = read_journal(logs)
+            replay = replay_journal(journal, config)
+        else:
             notes = []
             if config is None:
                 config = ServiceConfig()
                 notes.append("default configuration (give the daemon's with --config)")
-            ticks = args.bus_ticks
-            if ticks == "auto":
-                ticks = "markers" if has_torque_requests(read_bus_log(logs[0])) else "rate"
-            replay = replay_bus_log(read_bus_log(logs[0]), config, ticks, source_name=str(logs[0]))
+            mode: BusTicks = args.bus_ticks
+            if args.bus_ticks in (None, "auto"):
+                mode = "markers" if has_torque_requests(read_bus_log(logs[0])) else "rate"
+            bus_log, bus_ticks = read_bus_log(logs[0]), mode
+            replay = replay_bus_log(bus_log, config, mode, source_name=str(logs[0]))
             replay.summary.notes[:0] = notes
-        else:
-            print(
-                "replay: give one bus log, or the files of one journal oldest first (PATH.1 PATH)",
-                file=sys.stderr,
-            )
-            return EXIT_USAGE
     except (ConfigError, JournalError, BusLogError) as error:
         print(error, file=sys.stderr)
         return EXIT_USAGE
 
     to_stdout = out is None and not args.check
+    # Progress on stderr, only when it is a terminal (disable=None); a journal's size in lines
+    # bounds its ticks, a bus log's count is not known before it has been read.
+    total = journal.line_count() if journal is not None and sys.stderr.isatty() else None
+    bar = tqdm(
+        replay,
+        total=total or None,
+        desc="replay",
+        unit=" ticks",
+        disable=None,
+        file=sys.stderr,
+        leave=False,
+        dynamic_ncols=True,
+    )
     try:
-        if out is not None:
-            with out.open("w", encoding="utf-8", newline="") as fh:
-                _write_ticks(replay, fh, "jsonl" if out.suffix == ".jsonl" else "csv")
-        elif to_stdout:
-            _write_ticks(replay, sys.stdout, "csv")
-        else:
-            for _ in replay:
-                pass
+        with bar:
+            replayed = iter(bar)
+            first = next(replayed, None)
+            if first is None:
+                _emit(sys.stderr, [f"warning: {w}" for w in replay.summary.warnings])
+                print(_nothing_to_replay(replay, bus_log, bus_ticks), file=sys.stderr)
+                return EXIT_USAGE
+            rows = chain([first], replayed)
+            if out is not None:
+                try:
+                    fh = out.open("w", encoding="utf-8", newline="")
+                except OSError as error:
+                    print(f"--out: cannot write {out}: {error.strerror}", file=sys.stderr)
+                    return EXIT_USAGE
+                with fh:
+                    _write_ticks(replay, rows, fh, "jsonl" if out.suffix == ".jsonl" else "csv")
+            elif to_stdout:
+                _write_ticks(replay, rows, sys.stdout, "csv")
+                sys.stdout.flush()
+            else:
+                for _ in rows:
+                    pass
     except (JournalError, BusLogError) as error:
         print(error, file=sys.stderr)
         if out is not None:
             print(f"{out}: incomplete", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:
+        if not to_stdout:
+            print(f"--out: cannot write {out}: the reading end of the pipe closed", file=sys.stderr)
+            return EXIT_FAILURE
+        # The reader stopped reading (`| head`): stop quietly, as `cat` or `seq` would.
+        _silence(sys.stdout)
+        return broken_pipe
     except OSError as error:
-        print(f"--out: cannot write {out}: {error.strerror}", file=sys.stderr)
+        what = f"--out: cannot write {out}" if out is not None else "replay"
+        print(f"{what}: {error.strerror or error}", file=sys.stderr)
         return EXIT_FAILURE
+    except KeyboardInterrupt:
+        print("replay: interrupted" + (f"; {out} is incomplete" if out else ""), file=sys.stderr)
+        return interrupted
+
     summary = replay.summary
     report = sys.stderr if to_stdout else sys.stdout
-    print("\n".join(_summary_lines(replay, out)), file=report)
-    if args.check and summary.differs:
-        first = summary.first_difference
-        where = f"tick k={first.k} (t={first.t_s:.3f} s)" if first is not None else "final request"
-        print(f"check failed: the first tick that differs is {where}", file=report)
-        return EXIT_FAILURE
-    return EXIT_OK
+    lines = _summary_lines(replay, out)
+    rc, verdict = EXIT_OK, ""
+    if args.check and summary.compared == 0:
+        rc = EXIT_USAGE
+        verdict = (
+            f"check failed: nothing to compare: no tick of {replay.source_name} has a recorded "
+            "request (a log of the daemon's inputs only?)"
+        )
+    elif args.check and summary.differs:
+        rc = EXIT_FAILURE
+        first_bad = summary.first_difference
+        where = (
+            f"tick k={first_bad.k} (t={first_bad.t_s:.3f} s)"
+            if first_bad is not None
+            else "final request"
+        )
+        verdict = f"check failed: the first tick that differs is {where}"
+    # A closed stdout or stderr (`| head`) does not change the verdict: the exit status says it.
+    _emit(report, lines)
+    if report is not sys.stderr:
+        _emit(sys.stderr, [f"warning: {w}" for w in summary.warnings])
+    if rc != EXIT_OK:
+        _emit(sys.stderr if rc == EXIT_USAGE else report, [verdict])
+    return rc
 
 
-def _write_ticks(replay: Replay, fh: TextIO, fmt: str) -> None:
+def _replay_usage_problem(args: argparse.Namespace) -> str | None:
+    """What is wrong with ``replay``'s options, found before any file is read (None: nothing)."""
+    logs: list[Path] = args.log
+    out: Path | None = args.out
+    journals = [_is_journal(p) for p in logs]
+    if not all(journals) and len(logs) > 1:
+        return "replay: give one bus log, or the files of one journal oldest first (PATH.1 PATH)"
+    if all(journals) and args.bus_ticks is not None:
+        return (
+            f"--bus-ticks: for a bus log only; {logs[0]} is a tick journal, whose ticks are "
+            "known (leave --bus-ticks out)"
+        )
+    if out is None:
+        return None
+    if out.is_dir():
+        return f"--out: {out} is a directory; name a .csv or .jsonl file"
+    if out.suffix not in (".csv", ".jsonl"):
+        return f"--out: expected a .csv or .jsonl file, got {out}"
+    if not out.parent.is_dir():
+        what = "not a directory" if out.parent.exists() else "no such directory"
+        return f"--out: cannot write {out}: {out.parent}: {what}"
+    for log in logs:
+        if log.exists() and out.resolve() == log.resolve():
+            return f"--out: {out} is the log being replayed; it would be overwritten"
+    return None
+
+
+def _nothing_to_replay(replay: Replay, bus_log: BusLog | None, bus_ticks: str) -> str:
+    """Why a replay has not a single tick (the journal's, or the bus log's and its --bus-ticks)."""
+    name = replay.source_name
+    if bus_log is None:
+        return (
+            f"{name}: nothing to replay: the journal holds no tick (a header only: the daemon "
+            "ended before its first tick, or the file was copied at its start)"
+        )
+    if bus_log.frames_read == 0:
+        return f"{name}: nothing to replay: no CAN data frame in it"
+    if bus_ticks == "markers":
+        return (
+            f"{name}: nothing to replay: no TORQUE_REQUEST frame of the daemon to mark a tick "
+            "(replay at the configured rate with --bus-ticks rate)"
+        )
+    return (
+        f"{name}: nothing to replay: its frames span less than one tick "
+        f"({replay.config.loop.tick_s:g} s)"
+    )
+
+
+def _emit(stream: TextIO, lines: Sequence[str]) -> None:
+    """Print ``lines`` to ``stream``; a closed pipe ends the output quietly."""
+    if not lines:
+        return
+    try:
+        for line in lines:
+            print(line, file=stream)
+        stream.flush()
+    except BrokenPipeError:
+        _silence(stream)
+
+
+def _silence(stream: TextIO) -> None:
+    """Point a stream whose pipe has closed at /dev/null, so that the interpreter's last flush
+    does not fail again (the recipe of Python's ``signal`` documentation)."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, stream.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):  # not a real file (a test's capture): nothing to silence
+        pass
+
+
+def _write_ticks(replay: Replay, ticks: Iterable[ReplayTick], fh: TextIO, fmt: str) -> None:
     from rpic_can.replay import TICK_COLUMNS, tick_row
 
     summary = replay.summary
@@ -190,12 +426,12 @@ def _write_ticks(replay: Replay, fh: TextIO, fmt: str) -> None:
             fh.write(f"# {line}\n")
         writer = csv.DictWriter(fh, fieldnames=TICK_COLUMNS, lineterminator="\n")
         writer.writeheader()
-        for tick in replay:
+        for tick in ticks:
             writer.writerow(tick_row(tick))
         return
     head = {"type": "replay", "title": title, "source": summary.source, "exact": summary.exact}
     fh.write(json.dumps({**head, "notes": list(summary.notes)}) + "\n")
-    for tick in replay:
+    for tick in ticks:
         fh.write(json.dumps({"type": "tick", **tick_row(tick)}) + "\n")
     fh.write(json.dumps({"type": "summary", **_summary_dict(summary)}) + "\n")
 
@@ -217,6 +453,7 @@ def _summary_dict(summary: ReplaySummary) -> dict[str, Any]:
         "final_match": summary.final_match,
         "first_difference_k": None if first is None else first.k,
         "notes": list(summary.notes),
+        "warnings": list(summary.warnings),
     }
 
 
@@ -240,6 +477,10 @@ def _summary_lines(replay: Replay, out: Path | None) -> list[str]:
     kind = "exact: tick for tick" if s.exact else "APPROXIMATE"
     lines = [f"replay of {replay.source_name} ({s.source}, {kind}): {s.ticks} ticks"]
     lines += [f"  {note}" for note in s.notes]
+    if s.warnings:
+        count = f"{len(s.warnings)} warning" + ("s" if len(s.warnings) > 1 else "")
+        lines.append(f"  {count} about the input (tolerated):")
+        lines += [f"  warning: {w}" for w in s.warnings]
     if s.compared:
         what = "bytes" if s.source == "journal" else "torque and active bit"
         lines.append(
@@ -264,22 +505,51 @@ def _summary_lines(replay: Replay, out: Path | None) -> list[str]:
     return lines
 
 
+def _positive_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from rpic_can import __version__
+
     parser = argparse.ArgumentParser(
         prog="rpic-can",
         description="Resilient parameter-invariant cruise control over SocketCAN.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    run = sub.add_parser("run", help="run the service on the configured bus")
+    run = sub.add_parser(
+        "run",
+        help="run the service on the configured bus",
+        description="Run the service on the configured bus until SIGTERM, SIGINT, SIGHUP or "
+        "SIGQUIT (each ends on the inactive request) or --duration.",
+    )
     run.add_argument("--config", type=Path, required=True, help="TOML configuration file")
     run.add_argument(
-        "--duration", type=float, default=None, help="stop after this many seconds (default: never)"
+        "--duration",
+        type=_positive_seconds,
+        default=None,
+        help="stop after this many seconds (default: never)",
     )
     run.set_defaults(func=_cmd_run)
 
-    check = sub.add_parser("check-config", help="validate a configuration file and exit")
+    check = sub.add_parser(
+        "check-config",
+        help="validate a configuration file and exit",
+        description="Validate a configuration file and make every start-up check of `run` that "
+        "needs no bus (numeric path, DBC limits, telemetry sinks, journal path). Exit 0 when "
+        "`run` would start (warnings name what it would switch off), 2 when it would not.",
+    )
     check.add_argument("config", type=Path)
     check.set_defaults(func=_cmd_check_config)
 
@@ -287,18 +557,46 @@ def build_parser() -> argparse.ArgumentParser:
         "demo",
         help="drive a simulated car on a virtual bus (no hardware) and summarise",
         description="The service and a simulated vehicle ECU on python-can's virtual bus, in "
-        "one process. Writes OUT/demo.rrd and OUT/demo.png.",
+        "one process. Writes OUT/demo.rrd and OUT/demo.png. Ctrl-C (SIGINT), SIGTERM or "
+        "SIGHUP ends the drive early and cleanly: the summary and the figure of what was "
+        "driven are still written, and the exit status is 0. Exit 1: the drive ended on an "
+        "internal error (summary and figure still written) or the figure could not be "
+        "written. Exit 2: a wrong option (nothing is driven).",
+        epilog="attack kinds (any case): bias: adds MAG m/s; ramp: adds MAG m/s per second "
+        "since the start; freeze: repeats the reading at the start (MAG optional); gaussian: "
+        "adds zero-mean Gaussian noise of standard deviation MAG m/s (>= 0; also 'noise'); "
+        "scale: multiplies the reading by MAG (>= 0). MAG is finite, at most 1000 in size. "
+        "Sensors (any case): FL FR RL RR (wheel speeds), GNSS.",
     )
-    demo.add_argument("--duration", type=float, default=60.0, help="seconds (default 60)")
+    demo.add_argument(
+        "--duration",
+        type=float,
+        default=60.0,
+        metavar="SECONDS",
+        help="real seconds to drive, finite and > 0 (default: %(default)g)",
+    )
     demo.add_argument(
         "--attack",
         action="append",
         default=[],
-        metavar="SENSOR:KIND:MAG",
-        help="compromise a sensor from t=10 s, e.g. FL:bias:3 or GNSS:ramp:0.5 (repeatable)",
+        metavar="SENSOR:KIND:MAG[@START]",
+        help="compromise SENSOR (FL FR RL RR GNSS) with KIND (bias ramp freeze gaussian "
+        "scale) of magnitude MAG from START s (default: 10), e.g. FL:bias:3 or "
+        "GNSS:ramp:0.5@20 (repeatable; default: none)",
     )
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    demo.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the simulated noise and driver, >= 0 (default: %(default)s)",
+    )
+    demo.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/demo"),
+        metavar="FOLDER",
+        help="output folder, created if missing (default: %(default)s)",
+    )
     demo.add_argument("--no-rrd", action="store_true", help="do not record telemetry")
     demo.add_argument("--no-png", action="store_true", help="do not draw the figure")
     demo.set_defaults(func=_cmd_demo)
@@ -310,6 +608,10 @@ def build_parser() -> argparse.ArgumentParser:
         "the daemon writes one with [journal] path) or a bus log that python-can reads "
         "(candump -L .log, .asc, .blf: approximate) and compare them with what was sent. "
         "See docs/replay.md.",
+        epilog="Exit status: 0 done (--check: every compared tick equal); 1 --check found a "
+        "tick that differs, or --out could not be written to the end; 2 a bad option or a "
+        "missing, empty or malformed log, or --check with nothing to compare; 141 stdout "
+        "closed while the CSV went there (| head); 130 interrupted.",
     )
     replay.add_argument(
         "log",
@@ -334,14 +636,16 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument(
         "--check",
         action="store_true",
-        help="exit 1 if any tick differs from the record, naming the first",
+        help="exit 1 if any tick differs from the record, naming the first; exit 2 if "
+        "nothing could be compared",
     )
     replay.add_argument(
         "--bus-ticks",
         choices=("auto", "markers", "rate"),
-        default="auto",
-        help="bus log only: ticks from the daemon's TORQUE_REQUEST frames (markers) or at "
-        "the configured rate; auto: markers when the log has any",
+        default=None,
+        help="bus log only (refused with a journal): ticks from the daemon's TORQUE_REQUEST "
+        "frames (markers) or at the configured rate; auto (the default): markers when the log "
+        "has any",
     )
     replay.set_defaults(func=_cmd_replay)
     return parser

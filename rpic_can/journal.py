@@ -33,6 +33,7 @@ with a warning.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import importlib.metadata
 import json
@@ -360,11 +361,14 @@ class JournalWriter:
         return self._failed
 
     def open(self) -> bool:
-        """Open the file and start the writer thread; on an I/O error log it and return False."""
+        """Open the file and start the writer thread; on an I/O error log it and return False.
+
+        A ``path`` that names a directory (or whose ``PATH.1`` does) is such an error: the
+        journal is off and the directory is left where it is.
+        """
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            if self.path.exists():
-                os.replace(self.path, rotated_path(self.path))
+            _move_aside(self.path)
             self._file = open(self.path, "wb")  # noqa: SIM115 - owned by the writer thread
             self._write(encode_record(self._header))
         except OSError as error:
@@ -459,8 +463,9 @@ class JournalWriter:
             self._fail(error)
 
     def _rotate(self, first_k: int | None) -> None:
-        self._file.close()
-        os.replace(self.path, rotated_path(self.path))
+        file, self._file = self._file, None  # closed: an error below must not flush it again
+        file.close()
+        _move_aside(self.path)
         self._segment += 1
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed on the next rotation/close
         self._size = self._file_records = 0
@@ -495,6 +500,23 @@ class JournalWriter:
             file.close()
 
 
+def _move_aside(path: Path) -> None:
+    """Move an existing journal file at ``path`` to ``PATH.1`` (replacing an older one).
+
+    Raises:
+        IsADirectoryError: ``path`` or ``PATH.1`` is a directory (neither is moved nor removed:
+            a journal only ever renames its own files).
+    """
+    older = rotated_path(path)
+    for candidate in (path, older):
+        if candidate.is_dir():
+            raise IsADirectoryError(
+                errno.EISDIR, f"{candidate} is a directory, not a journal file", str(candidate)
+            )
+    if path.exists():
+        os.replace(path, older)
+
+
 # ---------------------------------------------------------------------------------- reading
 class Journal:
     """A journal opened for reading: its header now, its records as one streaming pass.
@@ -526,17 +548,24 @@ class Journal:
         if self._consumed:
             raise RuntimeError("a Journal is read in one pass; open it again to re-read")
         self._consumed = True
-        last_k: int | None = None
+        last: TickEntry | None = None
         for index, path in enumerate(self.paths):
             if index and (self.final is not None or self.end is not None):
                 raise JournalError(f"{path}: {self.paths[index - 1]} already ended the run")
             for where, record in _records(path, self.warnings):
                 if isinstance(record, TickEntry):
-                    if last_k is not None and record.k <= last_k:
-                        raise JournalError(f"{where}: k={record.k} does not follow k={last_k}")
+                    if last is not None and record.k <= last.k:
+                        raise JournalError(f"{where}: k={record.k} does not follow k={last.k}")
+                    if last is not None and record.now_s < last.now_s:
+                        raise JournalError(
+                            f"{where} (k={record.k}): now_s={record.now_s!r} goes back in "
+                            "time from the "
+                            f"previous tick's now_s={last.now_s!r} (k={last.k}): the loop's "
+                            "clock is monotonic, so the file is corrupt or pieced together"
+                        )
                     if self.final is not None or self.end is not None:
                         raise JournalError(f"{where}: a tick after the run ended")
-                    last_k = record.k
+                    last = record
                     yield record
                 elif isinstance(record, FinalEntry):
                     self.final = record
@@ -547,6 +576,21 @@ class Journal:
                 f"{self.paths[-1]}: no end record: the daemon did not close the journal "
                 "(killed, crashed, or still running)"
             )
+
+    def line_count(self) -> int:
+        """Lines in the files after their headers: an upper bound on the ticks (``final`` and
+        ``end`` are lines too), for a progress bar. Reads the files once more; 0 if it cannot.
+        """
+        lines = 0
+        for path in self.paths:
+            try:
+                with open(path, "rb") as fh:
+                    while chunk := fh.read(1 << 20):
+                        lines += chunk.count(b"\n")
+            except OSError:
+                return 0
+            lines -= 1  # the header
+        return max(lines, 0)
 
 
 def looks_like_journal(path: Path) -> bool:
@@ -599,15 +643,21 @@ def _open(path: Path) -> Any:
         raise JournalError(f"{path}: cannot be read: {error.strerror}") from None
 
 
+_MAX_HEADER_BYTES: Final = 1 << 20
+"""A header line longer than this is not a header (a binary file, say): it is not read whole."""
+
+
 def _read_header(path: Path) -> JournalHeader:
     with _open(path) as fh:
         try:
-            raw = fh.readline()
+            raw = fh.readline(_MAX_HEADER_BYTES)
         except OSError as error:
             raise JournalError(f"{path}: cannot be read: {error.strerror}") from None
     where = f"{path} line 1"
     if not raw.strip():
         raise JournalError(f"{where}: empty, not a journal")
+    if len(raw) == _MAX_HEADER_BYTES and not raw.endswith(b"\n"):
+        raise JournalError(f"{where}: longer than {_MAX_HEADER_BYTES} bytes: not a journal header")
     try:
         obj = json.loads(raw)
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
@@ -630,7 +680,8 @@ def _records(path: Path, warnings: list[str]) -> Iterator[tuple[str, Body]]:
             except OSError as error:
                 raise JournalError(f"{path}: cannot be read: {error.strerror}") from None
             if pending is not None:
-                record = _record(path, *pending, last=not raw, warnings=warnings)
+                cut = not raw and not pending[1].endswith(b"\n")  # a last line cut short
+                record = _record(path, *pending, cut=cut, warnings=warnings)
                 if record is not None:
                     yield record
             if not raw:
@@ -640,13 +691,14 @@ def _records(path: Path, warnings: list[str]) -> Iterator[tuple[str, Body]]:
 
 
 def _record(
-    path: Path, number: int, raw: bytes, *, last: bool, warnings: list[str]
+    path: Path, number: int, raw: bytes, *, cut: bool, warnings: list[str]
 ) -> tuple[str, Body] | None:
+    """One record; None for a last line cut short (no newline at its end), with a warning."""
     where = f"{path} line {number}"
     try:
         obj = json.loads(raw)
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        if last:
+        if cut:
             warnings.append(
                 f"{where}: truncated last line ignored ({error}); the daemon was probably "
                 "stopped mid-write"
@@ -692,6 +744,10 @@ def _float(obj: Mapping[str, Any], key: str, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise JournalError(f"{where}: {key}: expected a number, got {value!r:.40}")
     return float(value)
+
+
+def _is_finite_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _hex(text: Any, where: str) -> bytes:
@@ -750,6 +806,8 @@ _FAULTS = {code.name.lower(): code for code in FaultCode if code is not FaultCod
 
 def _parse_tick(obj: Mapping[str, Any], where: str) -> TickEntry:
     k = _get(obj, "k", int, where)
+    if k < 0:
+        raise JournalError(f"{where}: k: a tick index is >= 0, got {k}")
     where = f"{where} (k={k})"
     frames: list[Frame] = []
     for i, item in enumerate(_get(obj, "frames", list, where)):
@@ -759,8 +817,8 @@ def _parse_tick(obj: Mapping[str, Any], where: str) -> TickEntry:
         arbitration_id, data, stamp = item
         if isinstance(arbitration_id, bool) or not isinstance(arbitration_id, int):
             raise JournalError(f"{at}: id: expected an int, got {arbitration_id!r:.40}")
-        if isinstance(stamp, bool) or not isinstance(stamp, int | float):
-            raise JournalError(f"{at}: stamp: expected a number, got {stamp!r:.40}")
+        if not _is_finite_number(stamp):
+            raise JournalError(f"{at}: stamp: expected a finite number, got {stamp!r:.40}")
         frames.append((arbitration_id, _hex(data, f"{at}: data"), float(stamp)))
     forced: list[ForcedFault] = []
     for i, item in enumerate(obj.get("forced", [])):
@@ -774,9 +832,12 @@ def _parse_tick(obj: Mapping[str, Any], where: str) -> TickEntry:
             )
         forced.append(ForcedFault(item["at"], fault))
     status = obj.get("status")
+    now_s = _float(obj, "now_s", where)
+    if not math.isfinite(now_s):
+        raise JournalError(f"{where}: now_s: expected a finite number, got {now_s!r}")
     return TickEntry(
         k=k,
-        now_s=_float(obj, "now_s", where),
+        now_s=now_s,
         lateness_s=_float(obj, "lateness_s", where),
         frames=tuple(frames),
         forced=tuple(forced),

@@ -21,19 +21,28 @@ configured rate from the first frame; frames on the daemon's own ids (TORQUE_REQ
 RPIC_STATUS) are not fed. The faults the loop forced (loop overrun, send failures, internal
 error) are taken from the daemon's RPIC_STATUS frames when the log has them: a status frame
 reporting one while the replay is not in FAULT forces it before the next tick (so up to a status
-period late). The replayed request is compared with the request seen on the bus at that tick
-(its signals: torque and active bit) and the share of equal ticks reported.
+period late), unless the replay left that fault less than a status period ago (see
+:func:`_forced_from_status`). The replayed request is compared with the request seen on the
+bus at that tick (its signals: torque and active bit) and the share of equal ticks reported.
 
-The replay functions are pure (no clock, no bus); :func:`read_bus_log` is the only reader here.
+The replay functions are pure (no clock, no bus, no output: a caller shows progress by wrapping
+the iteration); :func:`read_bus_log` is the only reader here.
 """
 
 from __future__ import annotations
 
+import contextlib
+import gzip
+import io
 import math
+import re
+import typing
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Final, Literal
+from typing import TYPE_CHECKING, Any, Final, Literal
+
+from pydantic import BaseModel
 
 from rpic_can.codec import Codec, default_dbc_path
 from rpic_can.config import ServiceConfig, parse_config
@@ -48,20 +57,29 @@ from rpic_can.journal import (
     ForcedFault,
     Frame,
     Journal,
+    JournalHeader,
     current_environment,
     file_sha256,
 )
 from rpic_can.safety import INACTIVE, FaultCode, GateState
 from rpic_can.validity import Receiver
 
+if TYPE_CHECKING:
+    import can
+
 __all__ = [
+    "MAX_GAP_S",
+    "MAX_STEP_BACK_S",
     "TICK_COLUMNS",
     "BusFrame",
+    "BusLog",
     "BusLogError",
+    "BusTicks",
     "Replay",
     "ReplaySummary",
     "ReplayTick",
     "has_torque_requests",
+    "header_config",
     "read_bus_log",
     "replay_bus_log",
     "replay_journal",
@@ -69,6 +87,7 @@ __all__ = [
 ]
 
 BusTicks = Literal["markers", "rate"]
+"""How a bus log's ticks are found: the daemon's TORQUE_REQUEST frames, or the configured rate."""
 
 TICK_COLUMNS: Final = (
     "k",
@@ -167,7 +186,9 @@ class ReplaySummary:
     Attributes:
         source: ``journal`` or ``bus-log``.
         exact: whether equality is expected tick for tick (a journal from its first segment).
-        notes: what the reader should know (approximations, version differences, warnings).
+        notes: what the reader should know (approximations, version differences).
+        warnings: what was wrong with the input but tolerated (a last line cut short, a
+            journal without its ``end`` record).
         ticks: ticks replayed; compared / equal: ticks with a record to compare / equal to it.
         status_compared / status_equal: the same for the status frames (journal only).
         active_equal: compared ticks whose active bit equals the record's.
@@ -181,6 +202,7 @@ class ReplaySummary:
     source: Literal["journal", "bus-log"]
     exact: bool
     notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
     ticks: int = 0
     compared: int = 0
     equal: int = 0
@@ -270,6 +292,8 @@ class _Engine:
         self.ticks_run = 0
         self.overrun_offset = 0
         self.ticks_per_status = config.loop.ticks_per_status
+        self.last_fault: tuple[int, FaultCode] | None = None
+        """The last tick run in FAULT (its index in ticks run) and the fault."""
 
     def tick(
         self, k: int, now_s: float, frames: Iterable[Frame], forced: tuple[ForcedFault, ...]
@@ -292,6 +316,8 @@ class _Engine:
         if k % self.ticks_per_status == 0:
             # The loop's k is the ticks run before this one plus the overruns so far.
             status = status_signals(result, k - self.ticks_run + self.overrun_offset)
+        if result.state is GateState.FAULT:
+            self.last_fault = (self.ticks_run, result.fault)
         self.ticks_run += 1
         return result, data, status
 
@@ -338,6 +364,40 @@ def _row(
 
 
 # ---------------------------------------------------------------------------------- journal
+_NON_FINITE: Final = {"Infinity": math.inf, "-Infinity": -math.inf, "NaN": math.nan}
+
+
+def header_config(
+    header: JournalHeader, source: str = "the journal header's config"
+) -> ServiceConfig:
+    """The configuration a journal's header holds, validated.
+
+    The header spells non-finite numbers as strings (strict JSON, :func:`json_safe`); they are
+    numbers again here, where the configuration's schema has a number (and only there).
+
+    Raises:
+        ConfigError: the configuration is not valid (for this version of rpic_can).
+    """
+    return parse_config(_restore_non_finite(dict(header.config), ServiceConfig), source)
+
+
+def _restore_non_finite(data: dict[str, Any], model: type[BaseModel]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        spec = model.model_fields.get(key)
+        kind = None if spec is None else spec.annotation
+        if isinstance(value, dict) and isinstance(kind, type) and issubclass(kind, BaseModel):
+            value = _restore_non_finite(value, kind)
+        elif isinstance(value, str) and value in _NON_FINITE and _allows_float(kind):
+            value = _NON_FINITE[value]
+        out[key] = value
+    return out
+
+
+def _allows_float(kind: Any) -> bool:
+    return kind is float or float in typing.get_args(kind)
+
+
 def replay_journal(journal: Journal, config: ServiceConfig | None = None) -> Replay:
     """Replay a tick journal; ``config`` replaces the one in its header when given.
 
@@ -348,7 +408,7 @@ def replay_journal(journal: Journal, config: ServiceConfig | None = None) -> Rep
     first = journal.paths[0]
     notes: list[str] = []
     if config is None:
-        config = parse_config(dict(header.config), f"{first} line 1 (the header's config)")
+        config = header_config(header, f"{first} line 1 (the header's config)")
         notes.append("configuration from the journal's header")
     else:
         notes.append("configuration given instead of the journal's")
@@ -442,53 +502,193 @@ def _journal_ticks(
             )
     elif summary.exact:
         summary.notes.append("the journal has no final request (the daemon did not stop cleanly)")
-    summary.notes.extend(journal.warnings)
+    summary.warnings.extend(journal.warnings)
 
 
 # ---------------------------------------------------------------------------------- bus log
-def read_bus_log(path: Path) -> Iterator[BusFrame]:
-    """The classic 11-bit data frames of a bus log, in file order (via :class:`can.LogReader`).
+MAX_STEP_BACK_S: Final = 1.0
+"""How far (s) a bus log's frame may be stamped before the latest one logged ahead of it; a
+larger step back is an error (logs pieced together, a clock step). Smaller ones happen: a
+logger on a busy machine writes frames of several senders out of order by tens of ms."""
 
-    Error, remote, extended-id and FD frames are skipped, as the daemon's receive side skips
-    them. A candump ``.log`` whose last line is cut short is read up to that line.
+MAX_GAP_S: Final = 86_400.0
+"""The longest pause (s) between two frames of a bus log; a longer one is taken for a broken
+timestamp (it would be replayed tick by tick at the configured rate)."""
+
+_PLAIN_CANDUMP: Final = re.compile(
+    r"^\s*(?:\([^)]*\)\s+)?\S+\s+(?:[RT]X\s+\S+\s+\S+\s+)?[0-9A-Fa-f]{1,8}\s+\[\d{1,2}\]"
+)
+"""A line of candump's default output (``  vcan0  123   [8]  11 22 ...``, also with ``-t``
+or ``-x``), which is not the ``-L`` log format."""
+
+
+class BusLog:
+    """A bus log opened for reading: iterate it for its :class:`BusFrame` s, in file order.
+
+    Each iteration reads the file anew. Afterwards :attr:`warnings` says what was tolerated (a
+    last line cut short) and :attr:`frames_read` how many frames were yielded. Iteration raises
+    :class:`BusLogError` for what cannot be read, naming the file and the line or frame.
+
+    Attributes:
+        path: the file.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.warnings: list[str] = []
+        self.frames_read = 0
+
+    def __iter__(self) -> Iterator[BusFrame]:
+        self.warnings = []
+        self.frames_read = 0
+        suffixes = [x.lower() for x in self.path.suffixes[-2:]]
+        candump = suffixes[-1:] == [".log"] or suffixes == [".log", ".gz"]
+        messages = self._candump_l(suffixes[-1] == ".gz") if candump else self._python_can()
+        latest: tuple[str, float] | None = None  # the latest timestamp so far, and where
+        for where, msg in messages:
+            stamp = float(msg.timestamp)
+            if not math.isfinite(stamp):
+                raise BusLogError(f"{where}: timestamp {stamp!r} is not a finite number")
+            if latest is not None:
+                step = stamp - latest[1]
+                if step < -MAX_STEP_BACK_S:
+                    raise BusLogError(
+                        f"{where}: timestamp {stamp:.6f} is {-step:.6f} s before that of "
+                        f"{latest[0]} ({latest[1]:.6f}): the log is not in time order (logs "
+                        "pieced together? a clock step?)"
+                    )
+                if step > MAX_GAP_S:
+                    raise BusLogError(
+                        f"{where}: timestamp {stamp:.6f} is {step:.0f} s after that of "
+                        f"{latest[0]}: a broken timestamp"
+                    )
+            if latest is None or stamp >= latest[1]:
+                latest = (where, stamp)
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+                continue
+            self.frames_read += 1
+            yield BusFrame(int(msg.arbitration_id), bytes(msg.data), stamp)
+
+    def _candump_l(self, gzipped: bool) -> Iterator[tuple[str, can.Message]]:
+        """The messages of a candump ``-L`` log (optionally gzipped), line by line."""
+        import can
+
+        opener: Any = gzip.open if gzipped else open
+        try:
+            fh = opener(self.path, "rb")
+        except OSError as error:
+            raise BusLogError(f"{self.path}: cannot be read: {error.strerror}") from None
+        with fh:
+            number = 0
+            try:
+                for number, raw in enumerate(fh, start=1):
+                    where = f"{self.path} line {number}"
+                    if not raw.endswith(b"\n"):
+                        _candump_text(raw.rstrip(b"\0"), where)  # a binary file is no cut line
+                        self.warnings.append(
+                            f"{where}: the last line is cut short (no newline at its end; the "
+                            f"recorder was probably stopped mid-line): ignored: {raw[:60]!r}"
+                        )
+                        return
+                    text = _candump_text(raw, where)
+                    if not text:
+                        continue
+                    try:
+                        parsed = list(can.io.CanutilsLogReader(io.StringIO(text)))
+                    except (ValueError, IndexError):
+                        raise BusLogError(
+                            f"{where}: not a candump -L line (one reads "
+                            f"'(1700000000.000000) can0 123#1122334455667788'): {text[:60]!r}"
+                        ) from None
+                    for msg in parsed:
+                        yield where, msg
+            except (OSError, EOFError, gzip.BadGzipFile) as error:
+                if gzipped and isinstance(error, EOFError):
+                    self.warnings.append(
+                        f"{self.path}: the compressed file is cut short after line {number}: "
+                        "read up to there"
+                    )
+                    return
+                detail = error.strerror if isinstance(error, OSError) and error.strerror else error
+                raise BusLogError(
+                    f"{self.path} line {number + 1}: cannot be read: {detail}"
+                ) from None
+
+    def _python_can(self) -> Iterator[tuple[str, can.Message]]:
+        """The messages of any other format python-can reads (``.asc``, ``.blf``, …)."""
+        import can
+
+        try:
+            reader = can.LogReader(str(self.path))
+        except ValueError as error:
+            known = ", ".join(sorted(can.io.player.MESSAGE_READERS))
+            raise BusLogError(
+                f"{self.path}: not a bus log python-can reads ({error}; it reads {known}, "
+                "also gzipped as .gz)"
+            ) from None
+        except OSError as error:
+            raise BusLogError(f"{self.path}: cannot be read: {error.strerror}") from None
+        except Exception as error:  # a format's reader checks the file's head (BLFParseError)
+            raise BusLogError(
+                f"{self.path}: not a {self.path.suffix} bus log ({type(error).__name__}: {error})"
+            ) from None
+        count = 0
+        try:
+            for msg in reader:
+                count += 1
+                yield f"{self.path} frame {count}", msg
+        except Exception as error:  # the format readers raise what their parsers raise
+            raise BusLogError(
+                f"{self.path}: frame {count + 1} cannot be read ({type(error).__name__}: {error})"
+            ) from None
+        finally:
+            stop = getattr(reader, "stop", None)
+            if stop is not None:
+                with contextlib.suppress(Exception):
+                    stop()
+
+
+def _candump_text(raw: bytes, where: str) -> str:
+    """A candump -L line as text (stripped), refusing binary data and candump's plain format."""
+    try:
+        text = raw.decode("ascii").strip()
+    except UnicodeDecodeError as error:
+        raise BusLogError(
+            f"{where}: not ASCII text (byte {error.start} is 0x{raw[error.start]:02x}): a "
+            "candump -L log is ASCII (a binary file named .log?)"
+        ) from None
+    if "\0" in text:
+        raise BusLogError(f"{where}: holds NUL bytes: not a candump -L log")
+    if _PLAIN_CANDUMP.match(text):
+        raise BusLogError(
+            f"{where}: candump's plain output ({text[:40].strip()!r}…) has no -L timestamps "
+            "and ids in the form ID#DATA; record the bus with `candump -L` (e.g. "
+            "`candump -L can0 > capture.log`)"
+        )
+    return text
+
+
+def read_bus_log(path: Path) -> BusLog:
+    """A bus log's classic 11-bit data frames, in file order (see :class:`BusLog`).
+
+    candump ``-L`` ``.log`` files (also ``.log.gz``) are read line by line (errors name the
+    line); other formats through :class:`can.LogReader`. Error, remote, extended-id and FD
+    frames are skipped, as the daemon's receive side skips them. A ``.log`` whose last line is
+    cut short (no newline at its end: the recorder was killed) is read up to that line, with a
+    warning. Timestamps must be finite and in time order (up to :data:`MAX_STEP_BACK_S`).
 
     Raises:
-        BusLogError: the file is missing, of an unknown format, or a frame cannot be read.
+        BusLogError: the path is missing or not a regular file (checked now); the file is of an
+            unknown format, or a line or frame cannot be read (when iterated).
     """
-    import can
-
     path = Path(path)
-    if not path.is_file():
+    if path.is_dir():
+        raise BusLogError(f"{path}: is a directory, not a bus log")
+    if not path.exists():
         raise BusLogError(f"{path}: no such file")
-    try:
-        reader = can.LogReader(str(path))
-    except (ValueError, OSError) as error:
-        raise BusLogError(f"{path}: cannot be read as a bus log: {error}") from None
-    count = 0
-    try:
-        for msg in reader:
-            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
-                count += 1
-                continue
-            count += 1
-            yield BusFrame(int(msg.arbitration_id), bytes(msg.data), float(msg.timestamp))
-    except (ValueError, OSError, IndexError, KeyError, EOFError) as error:
-        if path.suffix == ".log" and _is_last_line(path, count):
-            return  # a capture cut short mid-line: the frames before it stand
-        raise BusLogError(f"{path}: frame {count + 1} cannot be read: {error}") from None
-    finally:
-        stop = getattr(reader, "stop", None)
-        if stop is not None:
-            stop()
-
-
-def _is_last_line(path: Path, frames_read: int) -> bool:
-    try:
-        with open(path, "rb") as fh:
-            lines = sum(1 for line in fh if line.strip())
-    except OSError:
-        return False
-    return frames_read == lines - 1
+    if not path.is_file():
+        raise BusLogError(f"{path}: not a regular file")
+    return BusLog(path)
 
 
 def has_torque_requests(frames: Iterable[BusFrame]) -> bool:
@@ -528,8 +728,20 @@ def replay_bus_log(
     ]
     summary = ReplaySummary("bus-log", False, notes)
     engine = _Engine(config)
-    body = _marker_ticks(frames, engine) if ticks == "markers" else _rate_ticks(frames, engine)
-    return Replay(body, summary, config, source_name)
+    body = (
+        _marker_ticks(frames, engine, source_name)
+        if ticks == "markers"
+        else _rate_ticks(frames, engine)
+    )
+    return Replay(_with_log_warnings(body, frames, summary), summary, config, source_name)
+
+
+def _with_log_warnings(
+    body: Iterator[ReplayTick], frames: Iterable[BusFrame], summary: ReplaySummary
+) -> Iterator[ReplayTick]:
+    yield from body
+    if isinstance(frames, BusLog):
+        summary.warnings.extend(frames.warnings)
 
 
 def _decoded_request(
@@ -562,25 +774,42 @@ _FORCED_CODES: Final = frozenset(
 
 
 def _forced_from_status(engine: _Engine, frame: BusFrame) -> ForcedFault | None:
-    """The fault to force when the daemon's status reports a forced one the replay lacks."""
+    """The fault to force when the daemon's status reports a forced one the replay lacks.
+
+    Not one the replay was in less than a status period ago: it left it on the driver's
+    engage, which it saw before the daemon did (a frame the daemon got late), and the status
+    is the daemon's, still in FAULT for a tick or two; forcing it again would keep the replay
+    in FAULT until the driver's next engage. A new fault of the kind is forced by the status
+    after (so a status period late at most, as any forced fault).
+    """
     if engine.cruise.gate.state is GateState.FAULT:
         return None
     try:
         signals = engine.codec.decode(frame.arbitration_id, frame.data).signals
-    except ValueError:
+        code = FaultCode(int(signals["FAULT_CODE"]))
+    except ValueError:  # a frame that does not decode, a fault code this version lacks
         return None
-    if int(signals["STATE"]) != GateState.FAULT:
+    if int(signals["STATE"]) != GateState.FAULT or code not in _FORCED_CODES:
         return None
-    code = FaultCode(int(signals["FAULT_CODE"]))
-    return ForcedFault("before", code) if code in _FORCED_CODES else None
+    last = engine.last_fault
+    if (
+        last is not None
+        and last[1] is code
+        and engine.ticks_run - last[0] <= engine.ticks_per_status
+    ):
+        return None
+    return ForcedFault("before", code)
 
 
-def _marker_ticks(frames: Iterable[BusFrame], engine: _Engine) -> Iterator[ReplayTick]:
+def _marker_ticks(
+    frames: Iterable[BusFrame], engine: _Engine, source_name: str
+) -> Iterator[ReplayTick]:
     request_id, status_id = _own_ids(engine.codec)
     pending: list[Frame] = []
     forced: tuple[ForcedFault, ...] = ()
     k = 0
     t0: float | None = None
+    last_s = -math.inf
     for frame in frames:
         if frame.arbitration_id == status_id:
             fault = _forced_from_status(engine, frame)
@@ -591,6 +820,12 @@ def _marker_ticks(frames: Iterable[BusFrame], engine: _Engine) -> Iterator[Repla
             pending.append((frame.arbitration_id, frame.data, frame.timestamp_s))
             continue
         now = frame.timestamp_s
+        if now < last_s - MAX_STEP_BACK_S:
+            raise BusLogError(
+                f"{source_name}: tick k={k}: its TORQUE_REQUEST at {now:.6f} s is before the "
+                f"previous one at {last_s:.6f} s: ticks cannot go back in time"
+            )
+        now = last_s = max(now, last_s)  # a request logged a little out of order
         if t0 is None:
             t0 = now
             logged_counter = frame.data[1] & 0x0F if len(frame.data) > 1 else 0

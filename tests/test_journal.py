@@ -36,6 +36,7 @@ from rpic_can.journal import (
     read_journal,
     rotated_path,
 )
+from rpic_can.replay import header_config
 from rpic_can.safety import FaultCode
 from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService, journal_header
@@ -142,7 +143,7 @@ def test_the_header_carries_the_config_and_reads_back(tmp_path: Path) -> None:
     assert obj["type"] == "header" and obj["format"] == FORMAT and obj["version"] == 1
     assert obj["config"]["controller"]["max_condition"] == "Infinity"  # strict JSON
     journal = read_journal(path)
-    assert parse_config(dict(journal.header.config)) == config
+    assert header_config(journal.header) == config
     assert journal.header.environment["numpy"] and len(journal.header.dbc_sha256) == 64
     assert list(journal) == [] and journal.end is None
     assert any("no end record" in w for w in journal.warnings)
@@ -153,7 +154,7 @@ def test_the_drive_journals_every_tick_its_faults_and_what_it_sent(drive: Drive)
     journal = read_journal(drive.journal_files)
     ticks = list(journal)
     assert journal.header.segment == 0 and journal.header.first_k == 0
-    assert parse_config(dict(journal.header.config)) == drive.config
+    assert header_config(journal.header) == drive.config
     assert len(ticks) == drive.ticks == len(drive.results)
     # k skips the deadlines missed during the stall, and only there.
     ks = [t.k for t in ticks]
@@ -345,6 +346,70 @@ def test_a_journal_that_cannot_be_opened_does_not_stop_the_service(
     assert sum(r.name == "rpic_can.journal" for r in caplog.records) == 1
 
 
+@pytest.mark.parametrize("which", ["path", "rotated"])
+def test_a_journal_path_that_is_a_directory_is_refused_and_never_renamed(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, which: str
+) -> None:
+    path = tmp_path / "journal.jsonl"
+    directory = path if which == "path" else rotated_path(path)
+    directory.mkdir()
+    (directory / "keep.txt").write_text("someone's files\n")
+    if which == "rotated":
+        path.write_text("previous run\n")
+    writer = JournalWriter(path, header(), max_bytes=1 << 20)
+    with caplog.at_level(logging.ERROR, logger="rpic_can.journal"):
+        assert not writer.open()
+    assert writer.failed and not writer.active
+    writer.tick(tick_entry(0))  # the loop goes on; nothing is queued
+    writer.close(reason="stopped", ticks=1, overruns=0)
+    # The directory is where it was, with its contents; nothing was moved onto or over it.
+    assert (directory / "keep.txt").read_text() == "someone's files\n"
+    if which == "path":
+        assert not rotated_path(path).exists()
+    else:
+        assert path.read_text() == "previous run\n"
+    [error] = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
+    assert f"{directory} is a directory, not a journal file" in error and "journal off" in error
+
+
+def test_the_service_runs_on_when_the_journal_path_is_a_directory(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    path = tmp_path / "journal.jsonl"
+    path.mkdir()
+    config = parse_config(
+        {
+            "bus": {"interface": "virtual", "channel": f"jdir-{time.monotonic_ns()}"},
+            "journal": {"path": str(path)},
+        }
+    )
+    service = CruiseService(config, notifier=Notifier({}))
+    with caplog.at_level(logging.ERROR, logger="rpic_can.journal"):
+        service.run(0.3)
+    assert service.stats.ticks >= 20
+    assert service.journal is not None and service.journal.failed
+    assert path.is_dir() and not rotated_path(path).exists()
+    assert sum(r.name == "rpic_can.journal" for r in caplog.records) == 1
+
+
+@pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
+def test_rotation_never_renames_a_directory(tmp_path: Path) -> None:
+    """A directory put at PATH.1 while the journal runs stops the journal at the next rotation
+    (an I/O error, logged; the writer thread does not die of it) instead of being replaced."""
+    path = tmp_path / "j.jsonl"
+    writer = JournalWriter(path, header(), max_bytes=64 * 1024, flush_interval_s=0.01)
+    assert writer.open()
+    rotated_path(path).mkdir()
+    for k in range(600):  # ~200 kB: a rotation is due
+        writer.tick(tick_entry(k))
+        if k % 50 == 0:
+            time.sleep(0.02)
+    writer.close(reason="stopped", ticks=600, overruns=0)
+    assert writer.failed and rotated_path(path).is_dir()
+    assert list(rotated_path(path).iterdir()) == []
+    assert read_journal(path).header.segment == 0  # the file in use was not moved
+
+
 def test_the_service_writes_header_ticks_final_and_end_without_a_vehicle(tmp_path: Path) -> None:
     path = tmp_path / "j.jsonl"
     config = parse_config(
@@ -456,7 +521,19 @@ def test_non_finite_config_values_survive_the_header(tmp_path: Path) -> None:
     assert math.isinf(parse_config({}).controller.max_condition)
     path = tmp_path / "j.jsonl"
     path.write_bytes(encode_record(h))
-    assert parse_config(dict(read_journal(path).header.config)).controller.max_condition == 1e12
+    assert header_config(read_journal(path).header).controller.max_condition == 1e12
+
+
+def test_only_numbers_are_read_back_from_their_non_finite_spelling(tmp_path: Path) -> None:
+    """A string setting that happens to read "Infinity" stays a string; inf is a number again."""
+    config = parse_config({"bus": {"interface": "virtual", "channel": "Infinity"}})
+    path = tmp_path / "j.jsonl"
+    path.write_bytes(encode_record(journal_header(config, 1.0)))
+    header = read_journal(path).header
+    assert header.config["controller"]["max_condition"] == "Infinity"  # strict JSON on disk
+    restored = header_config(header)
+    assert restored == config and restored.bus.channel == "Infinity"
+    assert math.isinf(restored.controller.max_condition)
 
 
 # ---------------------------------------------------------------------------------- shutdown

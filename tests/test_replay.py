@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import bisect
 import csv
 import json
 import math
 import os
 import subprocess
 import sys
+from itertools import accumulate, pairwise, takewhile
 from pathlib import Path
 from typing import Any
 
@@ -229,9 +229,9 @@ def test_a_mid_run_segment_replays_approximately(
         (lambda d: [str(d / "missing.jsonl")], "no such file"),
         (lambda d: [str(d / "missing.log")], "no such file"),
         (lambda d: [str(_write(d / "x.jsonl", "hello\n"))], "line 1: not a journal header"),
-        (lambda d: [str(_write(d / "x.txt", "hello\n"))], "cannot be read as a bus log"),
+        (lambda d: [str(_write(d / "x.txt", "hello\n"))], "not a bus log python-can reads"),
         (lambda d: [str(_write(d / "x.log", "(1.0) vcan0 0A0#00\nnonsense\n(2.0) vcan0\n"))],
-         "frame 2 cannot be read"),
+         "x.log line 2: not a candump -L line"),
     ],
 )  # fmt: skip
 def test_bad_logs_exit_2_with_a_message_and_no_traceback(
@@ -283,6 +283,63 @@ def test_a_truncated_journal_replays_with_a_warning(
 
 
 # ---------------------------------------------------------------------------------- bus logs
+# The drive ran in real time, so how its bus log differs from its journal depends on how busy
+# the machine was: on a loaded one frames reach the daemon a tick later than the log shows,
+# requests go out late and the loop overruns more often. The assertions below are therefore
+# drawn from the records themselves (which frames each tick drained, the log's timestamps, the
+# daemon's own fault episodes and status frames) and from the tick and status period, never
+# from shares that a busy machine can push under a fixed threshold.
+REQUEST_ID, STATUS_ID = 0x100, 0x300
+
+
+def input_ticks(drive: Drive) -> list[tuple[int, int]]:
+    """For every input frame, in order: the markers tick the log puts it in (it is logged
+    before that tick's request) and the one whose request followed the daemon's draining it,
+    by the journal (the next request sent, for a tick whose send failed). They differ where
+    the daemon got the frame late (a busy machine), and by a tick either way where the virtual
+    bus handed a frame to the daemon and to the logger on either side of a request."""
+    journal = list(read_journal(drive.journal_files))
+    drained, sent_before = [], 0
+    for t in journal:
+        drained += [sent_before] * len(t.frames)
+        sent_before += t.torque.sent
+    logged, requests = [], 0
+    for m in can.LogReader(str(drive.bus_log)):
+        if m.arbitration_id == REQUEST_ID:
+            requests += 1
+        elif m.arbitration_id != STATUS_ID:
+            logged.append(requests)
+    return list(zip(logged, drained, strict=False))  # the log goes on after the last tick
+
+
+def marker_of_daemon_tick(drive: Drive) -> dict[int, int]:
+    """Daemon tick (journal order) -> the markers tick of its request on the bus, for the ticks
+    whose request went out (a failed send leaves no marker)."""
+    sent = [n for n, t in enumerate(read_journal(drive.journal_files)) if t.torque.sent]
+    return {n: k for k, n in enumerate(sent)}
+
+
+def assert_engagement_follows_the_record(ticks: list[Any], late: int, early: int) -> None:
+    """Where the replayed active bit differs from the one on the bus, the record's active bit
+    changed at most ``late`` ticks before (a fault the replay takes from a status frame, up to
+    a status period late) or ``early`` ticks after (the replay saw an input, the driver's
+    engage say, that many ticks before the daemon got it)."""
+    changes, last = [], None
+    for i, t in enumerate(ticks):
+        if t.logged_active is not None:
+            if last is not None and t.logged_active != last:
+                changes.append(i)
+            last = t.logged_active
+    unexplained = [
+        t.k
+        for i, t in enumerate(ticks)
+        if t.request_match is not None
+        and t.active != t.logged_active
+        and not any(c - early <= i <= c + late for c in changes)
+    ]
+    assert unexplained == [], (unexplained[:20], changes, late, early)
+
+
 def test_a_candump_log_replays_approximately_and_says_so(
     drive: Drive, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -291,23 +348,41 @@ def test_a_candump_log_replays_approximately_and_says_so(
     s = replay.summary
     assert s.source == "bus-log" and not s.exact
     assert any(n.startswith("APPROXIMATE") for n in s.notes)
-    on_bus = sum(m.arbitration_id == 0x100 for m in can.LogReader(str(drive.bus_log)))
+    on_bus = sum(m.arbitration_id == REQUEST_ID for m in can.LogReader(str(drive.bus_log)))
     assert len(ticks) == s.compared == on_bus  # one tick per request seen on the bus
-    # Equal until the first frame the daemon got a tick later than the log shows, and the
-    # engagement state all but everywhere: the overrun and bus faults come from the status.
-    assert s.first_difference is None or s.first_difference.k > 100
-    assert s.equal_fraction > 0.4 and s.active_equal / s.compared > 0.95
-    # The daemon's FAULT episodes (the forced overrun and bus faults) are followed, up to a
-    # status period late, although the log does not show the forcing itself.
-    exact = replay_journal(read_journal(drive.journal_files)).run()
-    faulted = [t.t_s for t in exact if t.state is GateState.FAULT]
-    by_time = sorted((t.t_s, t.state) for t in ticks)
-    times = [t for t, _ in by_time]
-    followed = sum(
-        by_time[max(0, bisect.bisect(times, t) - 1)][1] is GateState.FAULT for t in faulted
-    )
-    forced = [(t.k, t.forced) for t in ticks if t.forced]
-    assert len(faulted) > 50 and followed / len(faulted) > 0.7, (followed, len(faulted), forced)
+    # Equal tick for tick while every tick is fed the frames the daemon drained on it.
+    frames = input_ticks(drive)
+    regrouped = min((min(g, d) for g, d in frames if d != g), default=len(ticks))
+    assert s.first_difference is None or s.first_difference.k >= regrouped, (regrouped, s)
+    # The engagement follows the daemon's: up to a status period late where the replay takes
+    # a forced fault from the daemon's RPIC_STATUS frames, and early (late) by at most as many
+    # ticks as the daemon got an input frame after (before) the log shows it.
+    period = drive.config.loop.ticks_per_status
+    lag = max(0, *(d - g for g, d in frames))
+    lead = max(0, *(g - d for g, d in frames))
+    assert_engagement_follows_the_record(ticks, late=period + lead, early=lag)
+    # The daemon's forced faults (the overrun and bus faults, and any a busy machine added)
+    # are followed although the log does not show the forcing: from the tick after a status
+    # frame on the bus reports one, the replay is in that FAULT for as long as the daemon is
+    # (but for its last `lag` ticks, when the replay may have seen the driver's engage).
+    journal = list(read_journal(drive.journal_files))
+    marker = marker_of_daemon_tick(drive)
+    daemon, end = drive.results, len(drive.results)
+    forced_codes = (FaultCode.LOOP_OVERRUN, FaultCode.BUS_FAULT)
+    checked: dict[FaultCode, int] = dict.fromkeys(forced_codes, 0)
+    for n, t in enumerate(journal):
+        if t.status is None or not t.status.sent or t.status.signals["STATE"] != GateState.FAULT:
+            continue
+        code = FaultCode(int(t.status.signals["FAULT_CODE"]))
+        if code not in checked:
+            continue
+        episode = list(takewhile(lambda m: daemon[m].state is GateState.FAULT, range(n + 1, end)))
+        markers = [marker[m] for m in episode if m in marker]
+        for k in markers[: max(0, len(markers) - lag)]:
+            assert (ticks[k].state, ticks[k].fault) == (GateState.FAULT, code), (n, k, lag)
+            checked[code] += 1
+    # (Both kinds, when the drive went as scripted: test_the_drive_covers_... checks that.)
+    assert any(checked.values()), checked
     rc, out, _ = run_cli(capsys, str(drive.bus_log), "--config", str(_toml(drive)), "--check")
     assert "(bus-log, APPROXIMATE)" in out and "requests equal to the record (torque" in out
     assert rc == (1 if s.differs else 0)
@@ -324,14 +399,33 @@ def test_a_bus_log_at_the_configured_rate_and_without_the_daemon(
 ) -> None:
     rate = replay_bus_log(read_bus_log(drive.bus_log), drive.config, "rate")
     ticks = rate.run()
-    assert abs(len(ticks) - drive.ticks - drive.overruns) < 100  # ~9.5 s at 100 Hz
-    assert rate.summary.compared > 0.9 * len(ticks)
-    assert rate.summary.active_equal / rate.summary.compared > 0.9
+    tick_s = drive.config.loop.tick_s
+    stamps = [m.timestamp for m in can.LogReader(str(drive.bus_log))]
+    # One tick per tick period of the log's own time span, from its first frame.
+    span = max(stamps) - stamps[0]
+    assert abs(len(ticks) - span / tick_s) <= 1, (len(ticks), span / tick_s)
+    assert [t.k for t in ticks] == list(range(len(ticks)))
+    assert all(abs(t.t_s - t.k * tick_s) < 1e-6 for t in ticks)
+    # Each tick is compared with the first request logged within one tick after it: at most
+    # one tick per request, and at least one per request that came a tick (plus the log's
+    # worst step back in time) after the one before.
+    requests = [
+        m.timestamp for m in can.LogReader(str(drive.bus_log)) if m.arbitration_id == REQUEST_ID
+    ]
+    step_back = max(latest - t for latest, t in zip(accumulate(stamps, max), stamps, strict=True))
+    spaced = sum(b - a >= tick_s + step_back for a, b in pairwise(requests))
+    assert spaced <= rate.summary.compared <= len(requests), (spaced, rate.summary.compared)
+    # As for the markers, a tick more either way for the rate grid's offset from the daemon's.
+    frames = input_ticks(drive)
+    lag = max(0, *(d - g for g, d in frames))
+    lead = max(0, *(g - d for g, d in frames))
+    period = drive.config.loop.ticks_per_status
+    assert_engagement_follows_the_record(ticks, late=period + lead + 1, early=lag + 1)
     # A capture of the inputs only (no daemon frames): auto picks the rate, nothing to compare.
     inputs_only = tmp_path / "inputs.log"
     with can.Logger(str(inputs_only)) as logger:
         for msg in can.LogReader(str(drive.bus_log)):
-            if msg.arbitration_id not in (0x100, 0x300):
+            if msg.arbitration_id not in (REQUEST_ID, STATUS_ID):
                 logger.on_message_received(msg)
     rc, out, err = run_cli(capsys, str(inputs_only), "--out", str(tmp_path / "in.csv"))
     assert rc == 0, err
@@ -339,6 +433,46 @@ def test_a_bus_log_at_the_configured_rate_and_without_the_daemon(
     rows = [r for r in (tmp_path / "in.csv").read_text().splitlines() if not r.startswith("#")]
     states = {r["state"] for r in csv.DictReader(rows)}
     assert "engaged" in states  # the driver's own engage button is in the inputs
+
+
+def test_a_status_of_the_fault_the_replay_just_left_does_not_put_it_back(
+    drive: Drive, tmp_path: Path
+) -> None:
+    """On a busy machine the daemon gets an input frame a tick or two later than the log shows
+    it: the replay then leaves a FAULT on the driver's engage a tick before the daemon, whose
+    next status frame still reports the FAULT. Made here by repeating, right after the
+    request of the daemon's re-engagement, the last status frame that reported the overrun
+    fault: the replay stays engaged (it once went back to FAULT until the driver's next
+    engage, some 200 ticks of difference)."""
+    codec = Codec()
+    lines = drive.bus_log.read_text().splitlines()
+
+    def frame(line: str) -> tuple[int, dict[str, float]]:
+        arbitration_id, data = line.split()[2].split("#")
+        return int(arbitration_id, 16), codec.decode(
+            int(arbitration_id, 16), bytes.fromhex(data)
+        ).signals
+
+    last_fault_status, engaged_at = None, None
+    for n, line in enumerate(lines):
+        arbitration_id, signals = frame(line)
+        if arbitration_id == STATUS_ID and signals["FAULT_CODE"] == FaultCode.LOOP_OVERRUN:
+            last_fault_status = line if signals["STATE"] == GateState.FAULT else last_fault_status
+        elif arbitration_id == REQUEST_ID and last_fault_status and signals["REQUEST_ACTIVE"]:
+            engaged_at = n
+            break
+    assert last_fault_status is not None and engaged_at is not None
+    stamp = lines[engaged_at].split()[0]
+    late_status = " ".join([stamp, *last_fault_status.split()[1:]])
+    edited = tmp_path / "late-status.log"
+    edited.write_text("\n".join([*lines[: engaged_at + 1], late_status, *lines[engaged_at + 1 :]]))
+    edited.write_text(edited.read_text() + "\n")
+    original = replay_bus_log(read_bus_log(drive.bus_log), drive.config, "markers").run()
+    replayed = replay_bus_log(read_bus_log(edited), drive.config, "markers").run()
+    k = sum(frame(line)[0] == REQUEST_ID for line in lines[:engaged_at])  # its markers tick
+    assert replayed[k].state is GateState.ENGAGED and replayed[k].logged_active
+    assert [t.state for t in replayed[k : k + 100]] == [t.state for t in original[k : k + 100]]
+    assert all(not t.forced for t in replayed[k : k + 100])
 
 
 def test_a_bus_log_cut_mid_line_is_read_up_to_that_line(tmp_path: Path, drive: Drive) -> None:
