@@ -404,16 +404,22 @@ def test_viewer_that_starts_later_gets_the_data_from_then_on(tmp_path: Path) -> 
             assert telemetry.viewers_connected == 1
             for rec in records[20:]:
                 telemetry.log(rec)
-            telemetry.close()
         finally:
+            # the viewer writes its file and exits on SIGINT once its client has gone: close
+            # first (also when an assertion above failed, so that its message is the one seen)
+            telemetry.close()
             time.sleep(0.5)
             server.send_signal(signal.SIGINT)
             try:
                 server.wait(timeout=120)  # it writes the file out first: slow on a busy machine
+            except subprocess.TimeoutExpired:
+                pass
             finally:
-                if server.poll() is None:  # never leave the viewer running after the test
+                exited = server.poll() is not None
+                if not exited:  # never leave the viewer running after the test
                     server.kill()
                     server.wait()
+    assert exited, "the rerun viewer did not exit within 120 s of SIGINT"
     data = read_rrd(received)
     assert data["/speed/estimate"]["tick"] == list(range(20, 40))
     np.testing.assert_array_equal(scalars(data["/alpha/used"]), [r.alpha for r in records[20:]])
