@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -96,16 +97,20 @@ def run(args: argparse.Namespace) -> int:
     out = output_dir(args.out)  # before the work: a bad --out is not found after 13 minutes
     total = len(args.scenarios) * len(args.attacks) * len(args.methods) * args.runs
     # disable=None: no bar when stderr is not a terminal (a log, a pipe, a test).
-    with tqdm(total=total, unit="run", desc="monte-carlo", disable=None) as bar:
-        results = run_monte_carlo(
-            args.runs,
-            args.scenarios,
-            args.attacks,
-            args.methods,
-            args.steps,
-            args.workers,
-            progress=bar.update,
-        )
+    try:
+        with tqdm(total=total, unit="run", desc="monte-carlo", disable=None) as bar:
+            results = run_monte_carlo(
+                args.runs,
+                args.scenarios,
+                args.attacks,
+                args.methods,
+                args.steps,
+                args.workers,
+                progress=bar.update,
+            )
+    except KeyboardInterrupt:
+        print("monte-carlo: interrupted; nothing written", file=sys.stderr)
+        return 130
     try:
         json_path, md_path = write_results(results, out)
     except OSError as error:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -133,6 +134,10 @@ def _check_names(what: str, names: Sequence[str], allowed: Sequence[str]) -> Non
         raise ValueError(f"{what}: {', '.join(map(repr, twice))} listed more than once")
 
 
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def run_monte_carlo(
     runs: int,
     families: Sequence[str] = FAMILIES,
@@ -177,7 +182,10 @@ def run_monte_carlo(
             if progress is not None:
                 progress(len(s))
     else:
-        with ProcessPoolExecutor(max_workers=n_workers) as pool:
+        # Workers ignore SIGINT: Ctrl-C reaches the parent, which stops them (cancel_futures),
+        # instead of every worker printing its own KeyboardInterrupt traceback.
+        pool = ProcessPoolExecutor(max_workers=n_workers, initializer=_ignore_sigint)
+        try:
             futures = [(c, pool.submit(_run_chunk, c, s, steps)) for c, s in tasks]
             if progress is not None:
                 sizes = {fut: len(s) for (_, fut), (_, s) in zip(futures, tasks, strict=True)}
@@ -185,6 +193,11 @@ def run_monte_carlo(
                     progress(sizes[fut])
             for c, fut in futures:  # in submission order: each cell's seeds stay in order
                 results[c].extend(fut.result())
+        except BaseException:
+            # Ctrl-C or a failed run: drop the queued chunks (only those running finish)
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
     elapsed = time.perf_counter() - t0
     ticks = sum((steps or get_scenario(c.family).steps) * runs for c in combos)
     return {

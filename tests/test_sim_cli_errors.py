@@ -234,3 +234,18 @@ def test_vehicle_and_attacker_still_run_on_a_virtual_bus(tmp_path: Path) -> None
         assert proc.returncode == 0, proc.stderr
         assert "Traceback" not in proc.stderr
     assert len(truth.read_text().splitlines()) > 10
+
+
+def test_ctrl_c_in_monte_carlo_is_one_line_and_130(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Ctrl-C printed every worker's KeyboardInterrupt traceback and ran the queued chunks."""
+    import sim.cmd_monte_carlo as cmd
+
+    def interrupted(*args: object, **kwargs: object) -> object:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cmd, "run_monte_carlo", interrupted)
+    assert main(["monte-carlo", "--runs", "2", "--out", str(tmp_path / "mc")]) == 130
+    assert "interrupted; nothing written" in capsys.readouterr().err
+
