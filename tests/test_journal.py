@@ -286,15 +286,17 @@ def test_a_write_error_is_logged_once_and_turns_the_journal_off(
 
 
 def test_the_loop_never_waits_for_a_stalled_disk(tmp_path: Path) -> None:
+    """The disk stalls (a write blocks until released); all 299 further tick() calls return
+    while it is still blocked: behaviour, not a time budget that a busy machine may not keep."""
     writer = JournalWriter(tmp_path / "j.jsonl", header(), max_bytes=1 << 20, flush_interval_s=0.01)
     assert writer.open()
     real = writer._file
-    stalled = threading.Event()
+    stalled, release = threading.Event(), threading.Event()
 
     class Slow:
         def write(self, data: bytes) -> int:
             stalled.set()
-            time.sleep(0.5)  # an SD card in trouble
+            release.wait(60.0)  # an SD card in trouble, until the test lets it go
             return int(real.write(data))
 
         def __getattr__(self, name: str) -> Any:
@@ -302,13 +304,19 @@ def test_the_loop_never_waits_for_a_stalled_disk(tmp_path: Path) -> None:
 
     writer._file = Slow()
     writer.tick(tick_entry(0))
-    assert stalled.wait(2.0)
-    worst = 0.0
-    for k in range(1, 300):
-        t0 = time.perf_counter()
-        writer.tick(tick_entry(k))
-        worst = max(worst, time.perf_counter() - t0)
-    assert worst < 0.005, f"tick() took {worst * 1e3:.1f} ms while the disk stalled"
+    assert stalled.wait(30.0)
+
+    def loop() -> None:
+        for k in range(1, 300):
+            writer.tick(tick_entry(k))
+
+    ticker = threading.Thread(target=loop)
+    ticker.start()
+    ticker.join(30.0)
+    done_while_stalled = not ticker.is_alive() and not release.is_set()
+    release.set()
+    ticker.join()
+    assert done_while_stalled, "tick() waited for the stalled disk"
     writer.close(reason="stopped", ticks=300, overruns=0, timeout_s=5.0)
     assert [t.k for t in read_journal(tmp_path / "j.jsonl")] == list(range(300))
 

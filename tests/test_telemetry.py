@@ -395,6 +395,9 @@ def test_viewer_that_starts_later_gets_the_data_from_then_on(tmp_path: Path) -> 
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
             env=env,
+            # a test run started in the background inherits SIGINT ignored (POSIX shells do
+            # that to background jobs), and so would the viewer: it must stop on SIGINT below
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         )
         try:
             _wait_for_port(port, 60.0)
