@@ -459,6 +459,9 @@ class Telemetry:
         state_unit: unit of the state for labels, e.g. ``"m/s"``.
         input_unit: unit of the input for labels, e.g. ``"N·m"``.
         recording_id: rerun recording id (a fresh one when None).
+        tolerant: a sink that cannot be opened (or rerun-sdk missing) is logged, named in
+            :attr:`disabled_sinks` and left out instead of raising; the daemon's choice, so
+            that telemetry never keeps the controller from starting.
 
     Memory: the hand-off queue holds at most ``queue_size`` records. Viewers reached by gRPC
     (``connect_url``, ``spawn``) are connected only while a TCP probe of their port succeeds
