@@ -66,7 +66,7 @@ def wait_for_line(proc: subprocess.Popen[str], text: str, timeout_s: float) -> N
         pytest.fail(f"harness never printed {text!r}; stderr:\n{err}")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT])
 def test_signal_sends_the_inactive_request_last_and_exits_zero(
     tmp_path: Path, sig: signal.Signals
 ) -> None:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -26,29 +25,11 @@ from rpic_can.service import CruiseService
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
-from test_service import end, start_harness, virtual_config, wait_for_line  # noqa: E402
+from test_service import virtual_config  # noqa: E402
 
 
 def _channel(name: str) -> str:
     return f"{name}-{os.getpid()}-{time.monotonic_ns()}"
-
-
-@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGQUIT])
-def test_hangup_and_quit_stop_on_the_inactive_request(tmp_path: Path, sig: signal.Signals) -> None:
-    """SIGHUP and SIGQUIT killed the daemon without its final inactive request."""
-    record = tmp_path / "frames.json"
-    proc = start_harness(virtual_config(tmp_path, "hup"), record)
-    try:
-        wait_for_line(proc, "engaged", timeout_s=60)
-        time.sleep(0.5)
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        end(proc)
-    assert proc.returncode == 0, err
-    frames = json.loads(record.read_text())
-    assert sum(f["active"] for f in frames) > 20
-    assert frames[-1] == {"active": 0, "torque": 0.0}
 
 
 def test_a_fault_forced_by_the_loop_is_logged_and_sent_to_telemetry(

@@ -24,6 +24,7 @@ import math
 import sys
 import warnings
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -217,24 +218,19 @@ def render(path: Path, png: Path, title: str | None = None) -> None:
     plt.close(fig)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
+def _int_at_least(minimum: int) -> Callable[[str], int]:
+    """argparse type: a whole number >= ``minimum``."""
 
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+    return parse
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -249,8 +245,8 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     rec.add_argument("rrd", type=Path, help="the .rrd file to write")
-    rec.add_argument("--steps", type=_positive_int, default=200, help="control periods")
-    rec.add_argument("--seed", type=_seed, default=1, help="noise seed")
+    rec.add_argument("--steps", type=_int_at_least(1), default=200, help="control periods")
+    rec.add_argument("--seed", type=_int_at_least(0), default=1, help="noise seed")
     ren = sub.add_parser(
         "render",
         help="render an .rrd to a PNG",
