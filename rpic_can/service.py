@@ -104,6 +104,12 @@ class LoopStats:
         jitter_s: lateness of every tick start (s), the most recent ``maxlen`` of them.
         tick_cpu_s: CPU time of each tick's work (s), the most recent ``maxlen`` of them.
         rx_frames: frames received; tx_frames / tx_errors: frames sent / failed sends.
+        slowest_tick: ``(k, wall_s, cpu_s)`` of the tick that took longest from its start to its
+            end (wall clock), with the loop thread's CPU time in it: CPU close to wall means the
+            tick's own work (or a garbage collection in it) was slow; CPU far below wall means
+            the thread waited (another thread held the GIL, or the machine ran other work).
+        gc_runs / gc_longest_s: garbage collections while the loop ran (any thread) and the
+            longest one (s).
     """
 
     ticks: int = 0
@@ -113,6 +119,37 @@ class LoopStats:
     rx_frames: int = 0
     tx_frames: int = 0
     tx_errors: int = 0
+    slowest_tick: tuple[int, float, float] | None = None
+    gc_runs: int = 0
+    gc_longest_s: float = 0.0
+
+    def describe_timing(self) -> str:
+        """One line on the slowest tick and the collections (for the stop log)."""
+        if self.slowest_tick is None:
+            return "no tick ran"
+        k, wall_s, cpu_s = self.slowest_tick
+        return (
+            f"slowest tick k={k}: {wall_s * 1e3:.1f} ms, {cpu_s * 1e3:.1f} ms of it CPU in the "
+            f"loop thread; garbage collections: {self.gc_runs}, longest "
+            f"{self.gc_longest_s * 1e3:.1f} ms"
+        )
+
+
+class _GcTimer:
+    """Counts garbage collections and keeps the longest (a ``gc.callbacks`` entry)."""
+
+    def __init__(self, stats: LoopStats) -> None:
+        self._stats = stats
+        self._started = 0.0
+
+    def __call__(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._started = time.perf_counter()
+            return
+        self._stats.gc_runs += 1
+        self._stats.gc_longest_s = max(
+            self._stats.gc_longest_s, time.perf_counter() - self._started
+        )
 
 
 class BusOpenError(OSError):
@@ -326,9 +363,12 @@ class CruiseService:
         # scanned again; what the loop allocates is still collected.
         gc.collect()
         gc.freeze()
+        gc_timer = _GcTimer(self.stats)
+        gc.callbacks.append(gc_timer)
         try:
             self._run(tick_s, duration_s)
         finally:
+            gc.callbacks.remove(gc_timer)
             gc.unfreeze()
             sys.setswitchinterval(switch_interval)
 
@@ -372,7 +412,7 @@ class CruiseService:
                     deadline = start + k * tick_s
                     lateness = now - deadline
                 self.stats.jitter_s.append(lateness)
-                cpu0 = time.thread_time()
+                cpu0, wall0 = time.thread_time(), time.perf_counter()
                 overrun_fault = late_by > self.config.loop.overrun_fault_s
                 if overrun_fault:
                     late = f"{late_by * 1e3:.0f} ms late"
@@ -381,7 +421,11 @@ class CruiseService:
                 if watchdog_s is not None and now >= next_watchdog:
                     self.notify.watchdog()
                     next_watchdog = now + watchdog_s
-                self.stats.tick_cpu_s.append(time.thread_time() - cpu0)
+                cpu_s, wall_s = time.thread_time() - cpu0, time.perf_counter() - wall0
+                self.stats.tick_cpu_s.append(cpu_s)
+                slowest = self.stats.slowest_tick
+                if slowest is None or wall_s > slowest[1]:
+                    self.stats.slowest_tick = (k, wall_s, cpu_s)
                 self.stats.ticks += 1
                 k += 1
         except BaseException:
@@ -556,6 +600,7 @@ class CruiseService:
         if self._own_bus:
             self.bus.shutdown()
         log.info("%s after %d ticks, %d overruns", why, self.stats.ticks, self.stats.overruns)
+        log.info("%s", self.stats.describe_timing())
         totals = self.receiver.counters().totals
         verdicts = ", ".join(f"{why}={count}" for why, count in sorted(totals.items()) if count)
         log.info("received frames by verdict: %s", verdicts or "none received")

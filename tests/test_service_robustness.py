@@ -258,3 +258,36 @@ def test_version() -> None:
     )
     assert proc.returncode == 0
     assert proc.stdout.strip() == f"rpic-can {__version__}"
+
+
+def test_the_stop_log_names_the_slowest_tick_and_the_collections(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A HIL drive that skipped a deadline said only "1 overruns": the stop log now names the
+    slowest tick, how much of it was the loop's own CPU, and the garbage collections."""
+    import gc
+
+    channel = _channel("slowest")
+    config = parse_config({"bus": {"interface": "virtual", "channel": channel}})
+    service = CruiseService(config, notifier=Notifier({}))
+    seen: list[int] = []
+
+    def slow_tick(result: object) -> None:
+        seen.append(service.stats.ticks)
+        if len(seen) == 5:
+            gc.collect()  # one collection, counted
+            end = time.thread_time() + 0.25  # 250 ms of CPU in this tick: it overruns
+            while time.thread_time() < end:
+                pass
+
+    service.on_tick = slow_tick
+    with caplog.at_level(logging.INFO, logger="rpic_can.service"):
+        service.run(0.6)
+    stats = service.stats
+    assert stats.slowest_tick is not None
+    k, wall_s, cpu_s = stats.slowest_tick
+    # The fifth tick run: k = 4 plus the deadlines skipped before it (a busy machine).
+    assert 4 <= k <= 4 + stats.overruns and wall_s >= 0.25 and cpu_s >= 0.25
+    assert stats.gc_runs >= 1 and stats.gc_longest_s > 0.0
+    line = next(r.getMessage() for r in caplog.records if "slowest tick" in r.getMessage())
+    assert line.startswith(f"slowest tick k={k}: ") and "garbage collections: " in line, line
