@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
 from rpic_can.control import ControlStatus, ParameterInvariantController
 from rpic_can.cruise_controller import CommandLimits, CruiseController, PeriodInput
@@ -45,8 +46,9 @@ from rpic_can.safety import (
     TorqueCommand,
     Transition,
 )
-from rpic_can.validity import ReceiveSnapshot, ValidityConfig
+from rpic_can.validity import Receiver, ReceiveSnapshot, ValidityConfig
 from rpic_can.vehicle_control import VehicleControlSettings, VehicleCruiseController
+from rpic_can.warm_up import synthetic_drive
 from rpic_can.window_cruise import WindowCruiseController
 
 __all__ = [
@@ -256,16 +258,16 @@ class CruiseControl:
         return self._sensors
 
     def warm_up(self) -> None:
-        """Run the numeric path on made-up data, on scratch objects, before the loop starts.
+        """Run every path of a tick once on scratch objects, before the loop starts.
 
-        The first call of each numeric routine (fusion over every number of valid sensors,
-        the α design, the controller's identification and plan, the reference plan) costs more
-        than later ones: library code is paged in and its symbols bound, and an emulator
-        translates machine code it has not run yet. In the HIL VM that made one tick 0.1–0.2 s
-        late right after the first frames. This instance is not touched: its ticks are the same
-        with or without.
+        Fusion over every number of valid sensors, the α design, and a made-up drive through
+        :meth:`tick` on a scratch receiver and cruise control (:mod:`rpic_can.warm_up`: standby,
+        engagement, saturating steps, a lying wheel, brake, resume, a stale command, cancel).
+        The first run of a path costs more than later ones (paging, symbol binding, and in an
+        emulator the translation of machine code): in the HIL VM the slowest tick of a cruise
+        drive took 74 ms on its first pass and 17 ms on a second. This instance is not touched:
+        its ticks are the same with or without.
         """
-        scratch = CruiseControl(self.config, make_controller(self.config))
         f = self.config.fusion
         rng = np.random.default_rng(0)
         for count in range(len(self._sensors), 0, -1):
@@ -281,32 +283,17 @@ class CruiseControl:
                 significance=f.significance,
             )
         d = self.config.design
-        design = design_alpha(
-            d.alpha_star, d.eta_mps2, d.sigma_mps2, 1e4, d.alpha_max, d.alpha_fallback
+        design_alpha(d.alpha_star, d.eta_mps2, d.sigma_mps2, 1e4, d.alpha_max, d.alpha_fallback)
+        scratch = CruiseControl(self.config, make_controller(self.config))
+        codec = Codec()
+
+        def step(snapshot: ReceiveSnapshot) -> tuple[float, bool]:
+            command = scratch.tick(snapshot).command
+            return command.torque_nm, command.active
+
+        synthetic_drive(
+            codec, Receiver(codec, validity_config(self.config)), self.config.loop.tick_s, step
         )
-        controller = scratch.controller
-        scratch.reference.reset(10.0)
-        periods = 24
-        for k in range(periods * self._period_ticks):
-            speed, torque = 10.0 + 0.01 * k, 100.0 + 10.0 * (k % 3)
-            controller.observe_tick(speed, 1e-3, torque, torque if k else math.nan)
-            if (k + 1) % self._period_ticks:
-                continue
-            ref = scratch.reference.plan(12.0, controller.horizon, self._period_s)
-            controller.control_period(
-                PeriodInput(
-                    estimate_mps=speed,
-                    information=1e4,
-                    applied_mean_nm=torque,
-                    design=k >= periods * self._period_ticks // 2,
-                    alpha=design.alpha,
-                    reference_mps=ref,
-                    last_request_nm=torque,
-                    limits=self.limits,
-                    accel_max_mps2=self.config.reference.envelope_accel_mps2,
-                    decel_max_mps2=self.config.reference.envelope_decel_mps2,
-                )
-            )
 
     def force_fault(self, now_s: float, fault: FaultCode) -> GateOutput:
         """Latch a fault seen outside the numeric path (internal error, loop overrun)."""

@@ -35,14 +35,24 @@ def main() -> int:
     if len(sys.argv) > 4 and sys.argv[3] == "raise-at-tick":
         fail_at = int(sys.argv[4])
         original = cruise.CruiseControl.tick
+        original_warm_up = cruise.CruiseControl.warm_up
+        warming = threading.Event()  # the warm-up's scratch drive ticks too: never fail in it
 
         def failing(self: cruise.CruiseControl, snapshot: object) -> cruise.TickResult:
             result = original(self, snapshot)  # type: ignore[arg-type]
-            if result.tick >= fail_at:
+            if result.tick >= fail_at and not warming.is_set():
                 raise RuntimeError("injected fault inside a tick")
             return result
 
+        def warm_up(self: cruise.CruiseControl) -> None:
+            warming.set()
+            try:
+                original_warm_up(self)
+            finally:
+                warming.clear()
+
         cruise.CruiseControl.tick = failing  # type: ignore[method-assign]
+        cruise.CruiseControl.warm_up = warm_up  # type: ignore[method-assign]
 
     channel = load_config(config_path).bus.channel
     codec = Codec()

@@ -174,9 +174,72 @@ def test_a_compromised_sensor_is_excluded_and_tracking_holds(
     assert np.sqrt(np.mean(e**2)) < 0.25
 
 
+@pytest.mark.parametrize("rate_hz", [100.0, 10.0])  # production; the HIL VM
+def test_the_warm_up_drive_runs_the_paths_a_drive_takes(
+    rate_hz: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """CruiseControl.warm_up's made-up drive (rpic_can.warm_up) must run what a real drive runs,
+    or the first real run of a path lands on a deadline (74 ms in the HIL VM): every gate
+    transition a driver causes, a lying wheel out-voted, and plans that meet their bounds."""
+    from rpic_can import cruise as cruise_module
+    from rpic_can.codec import Codec
+    from rpic_can.cruise import CruiseControl, validity_config
+    from rpic_can.planner import TorquePlan, plan_torque
+    from rpic_can.validity import Receiver, ReceiveSnapshot
+    from rpic_can.warm_up import DRIVE_S, synthetic_drive
+
+    config = ServiceConfig.model_validate({"loop": {"rate_hz": rate_hz}})
+    plans: list[TorquePlan] = []
+
+    def recorded(**kwargs: object) -> TorquePlan:
+        plan = plan_torque(**kwargs)  # type: ignore[arg-type]
+        plans.append(plan)
+        return plan
+
+    monkeypatch.setattr("rpic_can.vehicle_control.plan_torque", recorded)
+    cruise, codec, results = CruiseControl(config), Codec(), []
+
+    def step(snapshot: ReceiveSnapshot) -> tuple[float, bool]:
+        results.append(cruise.tick(snapshot))
+        return results[-1].command.torque_nm, results[-1].command.active
+
+    ticks = synthetic_drive(
+        codec, Receiver(codec, validity_config(config)), config.loop.tick_s, step
+    )
+    assert ticks == len(results) == round(DRIVE_S * rate_hz)
+    reasons = [r.transition.reason.value for r in results if r.transition is not None]
+    assert reasons == [
+        "cruise_command_available",
+        "engage",
+        "brake",
+        "resume",
+        "cancel",
+        "resume",
+        "cruise_command_stale",
+    ]
+    statuses = {r.controller_status for r in results}
+    assert {ControlStatus.CONSERVATIVE, ControlStatus.DESIGNED} <= statuses
+    engaged = [r for r in results if r.state is GateState.ENGAGED]
+    assert any(not r.trusted[0] for r in engaged)  # the lying FL wheel
+    assert any(p.saturated == 1 for p in plans)
+    assert max(p.iterations for p in plans) >= 3  # active-set solves, not only the free optimum
+
+    # And it is what the warm-up runs, at the configured tick.
+    drives: list[float] = []
+
+    def counted(*args: object) -> int:
+        drives.append(args[2])  # type: ignore[arg-type]
+        return 0
+
+    monkeypatch.setattr(cruise_module, "synthetic_drive", counted)
+    CruiseControl(config).warm_up()
+    assert drives == [config.loop.tick_s]
+
+
 def test_warm_up_leaves_the_decisions_unchanged() -> None:
-    """The service warms the numeric path up before its loop (CruiseControl.warm_up): on the
-    same frames a warmed instance decides exactly what a cold one does."""
+    """The service warms every path of a tick up before its loop (CruiseControl.warm_up, a made-up
+    drive on scratch objects): on the same frames a warmed instance decides exactly what a cold
+    one does."""
     from rpic_can.codec import Codec
     from rpic_can.cruise import CruiseControl, validity_config
     from rpic_can.validity import Receiver
