@@ -29,6 +29,7 @@ from hil.harness import (
     timeline,
 )
 from rpic_can.codec import Codec
+from rpic_can.journal import read_journal
 
 # The steady drive with a 3 % hill at 22 s and a set-speed step down at 30 s.
 DRIVER_SCRIPT = (
@@ -160,9 +161,11 @@ def test_gnss_ramp_stopped_sensors_and_brake_on_a_real_bus(
 ) -> None:
     """A ramping GNSS is excluded; a stopped wheel message leaves the fusion and control goes on;
     the brake gives the inactive request on the next tick; all speed frames stopped give it
-    within the staleness threshold plus one tick."""
+    on the first tick past the staleness threshold (the daemon's own clock, from its journal),
+    and that frame is on the bus."""
     recorder = candump_recorder()
-    daemon = start_daemon(tmp_path, channel)
+    journal = tmp_path / "journal.jsonl"
+    daemon = start_daemon(tmp_path, channel, journal)
     vehicle: Process | None = None
     try:
         faults = (
@@ -216,13 +219,28 @@ def test_gnss_ramp_stopped_sensors_and_brake_on_a_real_bus(
     assert first_inactive <= 1, f"{first_inactive} active requests after the brake frame"
     assert "ENGAGED -> STANDBY (brake)" in log and "STANDBY -> ENGAGED (resume)" in log, log
 
-    # All speed frames stopped: inactive within the staleness threshold plus one tick (plus one
-    # tick of scheduling slack in the emulated VM).
+    # All speed frames stopped: the inactive request on the first tick whose time is past the
+    # last rear-wheel frame's receive time plus the staleness threshold — both on the daemon's
+    # clock, from its journal, so a slow or busy VM cannot move the verdict (a late tick is late
+    # for both). The bus, recorded independently, carries that very frame after the last one.
     last_rear = max(t for t, _ in rear)
-    later = [(t, s) for t, s in torque if t > last_rear]
-    t_inactive = next(t for t, s in later if not s["REQUEST_ACTIVE"])
     assert any(s["REQUEST_ACTIVE"] for t, s in torque if BRAKE_AT_S + 5 < t < last_rear)
-    assert t_inactive - last_rear <= WHEEL_STALE_S + 2 * TICK_S, t_inactive - last_rear
+    rear_id = ids["WHEEL_SPEEDS_REAR"]
+    ticks = list(read_journal(journal))
+    rear_stamp = max(stamp for tick in ticks for i, _, stamp in tick.frames if i == rear_id)
+    after = [tick for tick in ticks if tick.now_s > rear_stamp]
+    stale_tick = next(tick for tick in after if tick.now_s - rear_stamp > WHEEL_STALE_S)
+    inactive_tick = next(tick for tick in after if not tick.torque.signals["REQUEST_ACTIVE"])
+    assert inactive_tick.k <= stale_tick.k, (
+        f"the wheels went stale at k={stale_tick.k} ({stale_tick.now_s - rear_stamp:.3f} s after "
+        f"the last rear frame), the request went inactive at k={inactive_tick.k}"
+    )
+    requests_after = [
+        bytes(f.data)
+        for f in frames
+        if f.arbitration_id == ids["TORQUE_REQUEST"] and f.timestamp_s - t0 > last_rear
+    ]
+    assert inactive_tick.torque.data in requests_after
     assert "ENGAGED -> FAULT (too_few_speed_sensors)" in log, log
 
 
