@@ -124,14 +124,16 @@ class LoopStats:
     gc_longest_s: float = 0.0
 
     def describe_timing(self) -> str:
-        """One line on the slowest tick and the collections (for the stop log)."""
+        """One line on the ticks' CPU, the slowest tick and the collections (for the stop log)."""
         if self.slowest_tick is None:
             return "no tick ran"
         k, wall_s, cpu_s = self.slowest_tick
+        cpu = sorted(self.tick_cpu_s)
+        p50, p99 = cpu[len(cpu) // 2], cpu[min(len(cpu) - 1, (99 * len(cpu)) // 100)]
         return (
-            f"slowest tick k={k}: {wall_s * 1e3:.1f} ms, {cpu_s * 1e3:.1f} ms of it CPU in the "
-            f"loop thread; garbage collections: {self.gc_runs}, longest "
-            f"{self.gc_longest_s * 1e3:.1f} ms"
+            f"tick CPU p50 {p50 * 1e3:.1f} ms, p99 {p99 * 1e3:.1f} ms; slowest tick k={k}: "
+            f"{wall_s * 1e3:.1f} ms, {cpu_s * 1e3:.1f} ms of it CPU in the loop thread; garbage "
+            f"collections: {self.gc_runs}, longest {self.gc_longest_s * 1e3:.1f} ms"
         )
 
 

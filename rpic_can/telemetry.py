@@ -107,6 +107,8 @@ def rerun_available() -> bool:
     import importlib.util
 
     return importlib.util.find_spec("rerun") is not None
+
+
 _LEVELS: Final = ("trace", "debug", "info", "warn", "error", "critical")
 
 

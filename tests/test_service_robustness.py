@@ -290,4 +290,5 @@ def test_the_stop_log_names_the_slowest_tick_and_the_collections(
     assert 4 <= k <= 4 + stats.overruns and wall_s >= 0.25 and cpu_s >= 0.25
     assert stats.gc_runs >= 1 and stats.gc_longest_s > 0.0
     line = next(r.getMessage() for r in caplog.records if "slowest tick" in r.getMessage())
-    assert line.startswith(f"slowest tick k={k}: ") and "garbage collections: " in line, line
+    assert line.startswith("tick CPU p50 ") and f"; slowest tick k={k}: " in line, line
+    assert "garbage collections: " in line, line

@@ -248,4 +248,3 @@ def test_ctrl_c_in_monte_carlo_is_one_line_and_130(
     monkeypatch.setattr(cmd, "run_monte_carlo", interrupted)
     assert main(["monte-carlo", "--runs", "2", "--out", str(tmp_path / "mc")]) == 130
     assert "interrupted; nothing written" in capsys.readouterr().err
-
