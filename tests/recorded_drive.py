@@ -33,9 +33,13 @@ from rpic_can.service import CruiseService
 from sim.ecu import DriverEvent, DriverScript, SensorAttack, VehicleEcu, run_realtime
 
 DURATION_S = 9.5
-STALL_AT_TICK = 500  # ~5.0 s: engaged, FL attacked
+# The injected faults are placed by time on the simulated car's clock, as its driver events are
+# (a busy machine skips deadlines, so a tick number drifts against the script); the ticks they
+# fell on are in the Drive.
+STALL_AT_S = 5.0  # engaged, FL attacked
 STALL_S = 0.2
-FAIL_SENDS_TICKS = range(700, 722)  # ~7.2 s: re-engaged after the overrun fault
+FAIL_SENDS_FROM_S = 7.2  # re-engaged after the overrun fault
+FAIL_SENDS = 22  # ticks in a row whose sends fail
 MAX_BYTES = 200 * 1024  # the drive writes ~300 kB: exactly one rotation
 
 SCRIPT = DriverScript(
@@ -62,6 +66,8 @@ class Drive:
         config: the service's configuration.
         results: every tick's :class:`TickResult`, as the daemon's ``on_tick`` saw them.
         ticks, overruns, tx_errors: the loop's counters at the end.
+        stall_tick: the tick (index in ticks run) that stalled for ``STALL_S``.
+        fail_sends_ticks: the ticks whose sends failed.
     """
 
     directory: Path
@@ -73,6 +79,8 @@ class Drive:
     ticks: int
     overruns: int
     tx_errors: int
+    stall_tick: int
+    fail_sends_ticks: range
 
     @property
     def journal_files(self) -> list[Path]:
@@ -104,19 +112,26 @@ def recorded_drive() -> Drive:
 
     original_tick = service.cruise.tick
     current = [0]
+    origin = [0.0]  # the car's clock starts with its thread
+    stall_tick: list[int] = []
+    fail_from: list[int] = []
 
     def tick(snapshot: Any) -> TickResult:
         result = original_tick(snapshot)
         current[0] = result.tick
-        if result.tick == STALL_AT_TICK:
+        t_s = snapshot.time_s - origin[0]
+        if not stall_tick and t_s >= STALL_AT_S:
+            stall_tick.append(result.tick)
             time.sleep(STALL_S)  # longer than loop.overrun_fault_s (0.1 s)
+        if not fail_from and t_s >= FAIL_SENDS_FROM_S:
+            fail_from.append(result.tick)
         return result
 
     service.cruise.tick = tick  # type: ignore[method-assign]
     original_send = service_bus.send
 
     def send(msg: can.Message, timeout: float | None = None) -> None:
-        if current[0] in FAIL_SENDS_TICKS:
+        if fail_from and fail_from[0] <= current[0] < fail_from[0] + FAIL_SENDS:
             raise can.CanOperationError("injected send failure")
         original_send(msg, timeout)
 
@@ -129,6 +144,7 @@ def recorded_drive() -> Drive:
         kwargs={"stop": stop},
         daemon=True,
     )
+    origin[0] = time.monotonic()
     ecu.start()
     try:
         service.run(DURATION_S)
@@ -150,6 +166,8 @@ def recorded_drive() -> Drive:
         ticks=service.stats.ticks,
         overruns=service.stats.overruns,
         tx_errors=service.stats.tx_errors,
+        stall_tick=stall_tick[0],
+        fail_sends_ticks=range(fail_from[0], fail_from[0] + FAIL_SENDS),
     )
 
 

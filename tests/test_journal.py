@@ -18,7 +18,7 @@ import can
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from recorded_drive import FAIL_SENDS_TICKS, STALL_AT_TICK, Drive, recorded_drive
+from recorded_drive import Drive, recorded_drive
 
 from rpic_can.codec import Codec
 from rpic_can.config import ConfigError, load_config, parse_config
@@ -162,11 +162,11 @@ def test_the_drive_journals_every_tick_its_faults_and_what_it_sent(drive: Drive)
     assert drive.overruns >= 15  # 0.2 s stall at 100 Hz
     # Forced faults: the overrun before the tick after the stall, send failures after a tick.
     forced = [(i, f) for i, t in enumerate(ticks) for f in t.forced]
-    assert (STALL_AT_TICK + 1, ForcedFault("before", FaultCode.LOOP_OVERRUN)) in forced
+    assert (drive.stall_tick + 1, ForcedFault("before", FaultCode.LOOP_OVERRUN)) in forced
     after = [i for i, f in forced if f == ForcedFault("after", FaultCode.BUS_FAULT)]
-    assert after and all(i in FAIL_SENDS_TICKS for i in after)
+    assert after and all(i in drive.fail_sends_ticks for i in after)
     failed = [i for i, t in enumerate(ticks) if not t.torque.sent]
-    assert failed == list(FAIL_SENDS_TICKS)
+    assert failed == list(drive.fail_sends_ticks)
     # Counters advance per request, sent or not; a status frame on every tenth k.
     assert all(t.torque.counter == i % 16 for i, t in enumerate(ticks))
     assert all((t.status is not None) == (t.k % 10 == 0) for t in ticks)

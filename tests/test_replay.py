@@ -14,7 +14,7 @@ from typing import Any
 
 import can
 import pytest
-from recorded_drive import FAIL_SENDS_TICKS, STALL_AT_TICK, Drive, recorded_drive
+from recorded_drive import Drive, recorded_drive
 
 from rpic_can.cli import main
 from rpic_can.codec import Codec
@@ -82,10 +82,10 @@ def test_the_drive_covers_engagement_attack_overrun_bus_fault_and_brake(drive: D
     states = [t.state for t in ticks]
     engaged = [i for i, s in enumerate(states) if s is GateState.ENGAGED]
     assert len(engaged) > 300
-    assert ticks[STALL_AT_TICK + 1].fault is FaultCode.LOOP_OVERRUN
-    assert ticks[STALL_AT_TICK + 1].forced == ("loop_overrun@before",)
+    assert ticks[drive.stall_tick + 1].fault is FaultCode.LOOP_OVERRUN
+    assert ticks[drive.stall_tick + 1].forced == ("loop_overrun@before",)
     bus_fault = [i for i, t in enumerate(ticks) if "bus_fault@after" in t.forced]
-    assert len(bus_fault) == 1 and bus_fault[0] in FAIL_SENDS_TICKS
+    assert len(bus_fault) == 1 and bus_fault[0] in drive.fail_sends_ticks
     assert ticks[bus_fault[0] + 1].fault is FaultCode.BUS_FAULT
     # The FL sensor (+3 m/s) is excluded while it lies and the car is engaged.
     attacked = [t for i, t in enumerate(ticks) if i in engaged and t.t_s > 4.5]
@@ -188,7 +188,7 @@ def test_csv_output(drive: Drive, tmp_path: Path, capsys: pytest.CaptureFixture[
     assert tuple(rows[0]) == TICK_COLUMNS and len(rows) == drive.ticks
     assert {r["match"] for r in rows} == {"1"}
     assert {r["state"] for r in rows} >= {"standby", "engaged", "fault"}
-    assert rows[STALL_AT_TICK + 1]["forced"] == "loop_overrun@before"
+    assert rows[drive.stall_tick + 1]["forced"] == "loop_overrun@before"
     engaged = [r for r in rows if r["state"] == "engaged"]
     assert all(r["active"] == "1" and r["request_hex"] == r["logged_hex"] for r in engaged)
     assert float(engaged[-1]["alpha"]) < 1.0 and float(engaged[-1]["reference_mps"]) > 10
