@@ -47,6 +47,8 @@ def test_unit_has_the_required_settings() -> None:
     assert service["ProtectSystem"] == "strict" and service["NoNewPrivileges"] == "yes"
     assert "AF_CAN" in service["RestrictAddressFamilies"].split()
     assert "PrivateNetwork" not in service  # it would hide can0
+    # Priority over the computer's other work, but no real-time policy that could lock it up.
+    assert int(service["Nice"]) < 0 and service["RestrictRealtime"] == "yes"
     assert "can0" in unit["Unit"]["After"]
 
 

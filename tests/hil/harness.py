@@ -25,6 +25,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 RPIC_CAN = Path(sys.executable).parent / "rpic-can"
+UNIT = ROOT / "service" / "rpic-can.service"
 SIM = (sys.executable, "-m", "sim")
 TICK_S = 0.1
 CONTROL_S = 0.1  # the production control period
@@ -127,11 +128,21 @@ class Process:
         return self.proc.wait(timeout_s)
 
 
+def unit_nice() -> int:
+    """The ``Nice=`` of the systemd unit: the HIL runs the daemon with the priority it has
+    deployed. Measured in the VM on the cruise drive: the slowest tick's wait beyond its own CPU
+    (the simulated car, candump and pytest share the two vCPUs) was 37-55 ms without, 16 ms with."""
+    match = re.search(r"^Nice=(-?\d+)$", UNIT.read_text(), re.MULTILINE)
+    assert match is not None, f"{UNIT}: no Nice= line"
+    return int(match.group(1))
+
+
 def start_daemon(tmp_path: Path, channel: str, journal: Path | None = None) -> Process:
     """``rpic-can run`` with the HIL configuration; returns once its loop runs."""
     config = tmp_path / "hil.toml"
     config.write_text(hil_config(channel, journal))
-    daemon = Process([str(RPIC_CAN), "run", "--config", str(config)], tmp_path / "daemon.log")
+    run = [str(RPIC_CAN), "run", "--config", str(config)]
+    daemon = Process(["nice", "-n", str(unit_nice()), *run], tmp_path / "daemon.log")
     try:
         daemon.wait_for("running on socketcan", START_TIMEOUT_S)
     except BaseException:
