@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -78,3 +82,46 @@ def test_python_m_sim_has_a_version() -> None:
     )
     assert proc.returncode == 0
     assert proc.stdout.strip() == f"python -m sim {__version__}"
+
+
+def _running(pid: int) -> bool:
+    """The process exists and has not exited (a zombie has exited)."""
+    try:
+        return ") Z " not in Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_busy_leaves_no_burner_behind_when_it_is_stopped(how: signal.Signals) -> None:
+    """`pkill -f tools/busy.py` left a burner spinning a core for good: SIGTERM now kills the
+    burners, and a burner whose busy.py was SIGKILLed stops by itself."""
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "tools" / "busy.py"), "--burners", "1", "--", "sleep", "60"]
+    )
+    burners: list[int] = []
+    others: list[int] = []  # the command (sleep), orphaned by a SIGKILL
+    try:
+        children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+        deadline = time.monotonic() + 60
+        while not (burners and others) and time.monotonic() < deadline:
+            time.sleep(0.2)
+            burners.clear()
+            others.clear()
+            for child in children.read_text().split():
+                with contextlib.suppress(FileNotFoundError):
+                    cmdline = Path(f"/proc/{child}/cmdline").read_bytes()
+                    (burners if b"multiprocessing" in cmdline else others).append(int(child))
+        assert burners, "busy.py started no burner"
+        proc.send_signal(how)
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while _running(burners[0]) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _running(burners[0]), f"a burner still runs after busy.py got {how.name}"
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+        for pid in burners + others:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)

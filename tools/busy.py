@@ -23,12 +23,18 @@ import time
 from collections.abc import Sequence
 
 
-def burn() -> None:
-    """Spin one core until killed."""
+def burn(parent_pid: int) -> None:
+    """Spin one core until killed, or until ``parent_pid`` is no longer this process's parent
+    (busy.py itself was SIGKILLed: no burner outlives it)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the command; we kill burners
     x = 0
-    while True:
-        x = (x * 1103515245 + 12345) & 0x7FFFFFFF
+    while os.getppid() == parent_pid:
+        for _ in range(1_000_000):
+            x = (x * 1103515245 + 12345) & 0x7FFFFFFF
+
+
+def _stop(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)  # runs main's finally: the burners are killed
 
 
 def _burners(text: str) -> int:
@@ -56,7 +62,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not command:
         parser.error("give the command to run after '--'")
     ctx = multiprocessing.get_context("spawn")
-    procs = [ctx.Process(target=burn, daemon=True) for _ in range(args.burners)]
+    me = os.getpid()
+    procs = [ctx.Process(target=burn, args=(me,), daemon=True) for _ in range(args.burners)]
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _stop)
     load_before = os.getloadavg()[0]
     start = time.monotonic()
     try:
