@@ -27,7 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from rpic_can.codec import COUNTER_MODULUS, Codec, SignalValue
-from rpic_can.validity import Receiver, ReceiveSnapshot
+from rpic_can.validity import CruiseCommand, Receiver, ReceiveSnapshot
 
 __all__ = ["DRIVE_S", "synthetic_drive"]
 
@@ -43,39 +43,35 @@ _LIAR_BIAS_MPS = 3.0
 class _Driver:
     """What the driver does at one instant of the drive."""
 
-    set_speed_mps: float
-    engage: bool = False
-    cancel: bool = False
-    resume: bool = False
-    brake: bool = False
+    command: CruiseCommand
     wheel_lies: bool = False
     cruise_silent: bool = False
 
 
 def _driver(t_s: float) -> _Driver:
     if t_s < 0.5:
-        return _Driver(10.0)
+        return _Driver(CruiseCommand(10.0))
     if t_s < 1.0:
-        return _Driver(10.0, engage=True)
+        return _Driver(CruiseCommand(10.0, engage=True))
     if t_s < 3.5:
-        return _Driver(10.0)
+        return _Driver(CruiseCommand(10.0))
     if t_s < 6.5:
-        return _Driver(16.0)  # a step up: the plan rises against its bounds
-    if t_s < 9.0:
-        return _Driver(4.0, wheel_lies=t_s >= 8.0)  # a step down, then a wheel that lies
+        return _Driver(CruiseCommand(16.0))  # a step up: the plan rises against its bounds
+    if t_s < 9.0:  # a step down, then a wheel that lies
+        return _Driver(CruiseCommand(4.0), wheel_lies=t_s >= 8.0)
     if t_s < 9.5:
-        return _Driver(7.0, brake=True)
+        return _Driver(CruiseCommand(7.0, brake_pressed=True))
     if t_s < 10.0:
-        return _Driver(7.0, resume=True)
-    if t_s < 11.0:
-        return _Driver(math.inf)  # the frame's largest value: above any configured maximum
+        return _Driver(CruiseCommand(7.0, resume=True))
+    if t_s < 11.0:  # the frame's largest value: above any configured maximum
+        return _Driver(CruiseCommand(math.inf))
     if t_s < 11.5:
-        return _Driver(12.0, cancel=True)
+        return _Driver(CruiseCommand(12.0, cancel=True))
     if t_s < 12.0:
-        return _Driver(12.0, resume=True)
-    if t_s < 13.0:
-        return _Driver(12.0, cruise_silent=True)  # the cruise command goes stale: a fault
-    return _Driver(12.0)
+        return _Driver(CruiseCommand(12.0, resume=True))
+    if t_s < 13.0:  # the cruise command goes stale: a fault
+        return _Driver(CruiseCommand(12.0), cruise_silent=True)
+    return _Driver(CruiseCommand(12.0))
 
 
 def _signals(
@@ -89,13 +85,14 @@ def _signals(
     if name == "GNSS_SPEED":
         return {"GNSS_SPEED": speed_mps, "GNSS_SPEED_ACCURACY": 0.1, "GNSS_FIX_QUALITY": 1}
     if name == "CRUISE_COMMAND":
+        c = d.command
         return {
-            "SET_SPEED": min(d.set_speed_mps, max_set_mps),
-            "ENGAGE": int(d.engage),
-            "CANCEL": int(d.cancel),
-            "RESUME": int(d.resume),
-            "BRAKE_PRESSED": int(d.brake),
-            "ACCEL_PRESSED": 0,
+            "SET_SPEED": min(c.set_speed_mps, max_set_mps),
+            "ENGAGE": int(c.engage),
+            "CANCEL": int(c.cancel),
+            "RESUME": int(c.resume),
+            "BRAKE_PRESSED": int(c.brake_pressed),
+            "ACCEL_PRESSED": int(c.accel_pressed),
         }
     return {"APPLIED_TORQUE": applied_nm}
 

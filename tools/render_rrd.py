@@ -24,11 +24,12 @@ import math
 import sys
 import warnings
 from collections import defaultdict
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from sim.cli import int_at_least
 
 
 def record(path: Path, steps: int = 200, seed: int = 1) -> None:
@@ -218,21 +219,6 @@ def render(path: Path, png: Path, title: str | None = None) -> None:
     plt.close(fig)
 
 
-def _int_at_least(minimum: int) -> Callable[[str], int]:
-    """argparse type: a whole number >= ``minimum``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
-        return value
-
-    return parse
-
-
 def main(argv: list[str] | None = None) -> int:
     """Exit 0 done, 2 a bad argument or an input that is not an .rrd (one line, no traceback)."""
     parser = argparse.ArgumentParser(
@@ -245,8 +231,8 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     rec.add_argument("rrd", type=Path, help="the .rrd file to write")
-    rec.add_argument("--steps", type=_int_at_least(1), default=200, help="control periods")
-    rec.add_argument("--seed", type=_int_at_least(0), default=1, help="noise seed")
+    rec.add_argument("--steps", type=int_at_least(1), default=200, help="control periods")
+    rec.add_argument("--seed", type=int_at_least(0), default=1, help="noise seed")
     ren = sub.add_parser(
         "render",
         help="render an .rrd to a PNG",
