@@ -28,7 +28,7 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -184,7 +184,10 @@ def _subset_tables(n: int, m: int) -> tuple[FloatArray, FloatArray, FloatArray]:
 
 @lru_cache(maxsize=512)
 def _chi2_threshold(dof: int, significance: float) -> float:
-    return float(chi2.ppf(1.0 - significance, dof)) if dof > 0 else 0.0
+    """The chi-square quantile a statistic with ``dof`` degrees of freedom exceeds with
+    probability ``significance`` (``scipy.stats.chi2.isf``; ``scipy.special`` is imported
+    instead of ``scipy.stats``, which alone would add 0.4 s to the daemon's start)."""
+    return float(chdtri(dof, significance)) if dof > 0 else 0.0
 
 
 @lru_cache(maxsize=128)

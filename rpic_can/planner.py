@@ -22,7 +22,7 @@ limits), checked in the tests against ``scipy.optimize.lsq_linear``. A final for
 every step to the rate limit, so the returned plan is always feasible for the gate, and its
 first step — the one applied — is exactly the constrained optimum's.
 
-Pure; numpy and ``scipy.signal.lfilter`` only.
+Pure; numpy and LAPACK (``scipy.linalg``) only.
 """
 
 from __future__ import annotations
@@ -35,7 +35,6 @@ from functools import lru_cache
 import numpy as np
 import numpy.typing as npt
 from scipy.linalg import lapack
-from scipy.signal import lfilter
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -159,6 +158,20 @@ class TorquePlan:
     converged: bool
 
 
+def _lag_response(
+    start_nm: float, commands_nm: Sequence[float] | FloatArray, gamma: float
+) -> FloatArray:
+    """The powertrain's torque ``T(0..n)`` (N·m) from ``T(0) = start_nm`` under the commands
+    reaching it, ``T(t+1) = T(t) + γ (c(t) − T(t))``. A loop: it runs over the dead time (a few
+    ticks) on every plan, and over the whole horizon only for the cached unit model."""
+    out = np.empty(len(commands_nm) + 1)
+    torque = out[0] = float(start_nm)
+    for t, command in enumerate(commands_nm, start=1):
+        torque += gamma * (float(command) - torque)
+        out[t] = torque
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class _UnitModel:
     """What a plan needs that depends only on the powertrain, the grid and the weight."""
@@ -178,8 +191,7 @@ def _unit_model(gamma: float, delay: int, periods: int, p: int, dt: float, w: fl
     u_unit = np.zeros(ticks)
     if ticks > delay:
         u_unit[delay:] = np.minimum((np.arange(ticks - delay) + 1.0) / p, 1.0)
-    torque = np.zeros(ticks + 1)
-    torque[1:] = lfilter([gamma], [1.0, gamma - 1.0], u_unit)
+    torque = _lag_response(0.0, u_unit, gamma)
     speed = np.zeros(ticks + 1)
     speed[1:] = dt * np.cumsum(0.5 * (torque[:-1] + torque[1:]))
     diff = np.eye(periods) - np.eye(periods, k=-1)
@@ -272,11 +284,12 @@ def plan_torque(
     flight = list(in_flight_nm)[-delay:] if delay else []
     if len(flight) < delay:
         flight = [flight[0] if flight else r_prev] * (delay - len(flight)) + flight
-    u_free = np.full(ticks, r_prev)
-    u_free[: min(delay, ticks)] = flight[:ticks]
+    # The torque from what is in flight, then from holding r_prev: T(t) = r_prev + (T(δ) −
+    # r_prev)(1 − γ)^(t − δ) once only r_prev reaches the powertrain.
+    head = min(delay, ticks)
     torque_free = np.empty(ticks + 1)
-    torque_free[0] = applied_nm
-    torque_free[1:] = lfilter([gamma], [1.0, gamma - 1.0], u_free) + model.decay * applied_nm
+    torque_free[: head + 1] = _lag_response(applied_nm, flight[:head], gamma)
+    torque_free[head + 1 :] = r_prev + (torque_free[head] - r_prev) * model.decay[: ticks - head]
     load = load_mps2 + load_rate_mps3 * dt * (np.arange(ticks) + 0.5)
     speed_free = speed_mps + dt * np.cumsum(
         gain * 0.5 * (torque_free[:-1] + torque_free[1:]) - load

@@ -30,7 +30,7 @@ from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -113,7 +113,7 @@ class Attack:
         if test == "paper":
             self._stealth_target = float(n_sensors - 1)
         else:
-            threshold = float(chi2.ppf(1.0 - significance, n_sensors - 1))
+            threshold = float(chdtri(n_sensors - 1, significance))  # chi2.isf
             self._stealth_target = spec.stealth_margin * threshold
 
     def _advance_targets(self, k: int) -> BoolArray:

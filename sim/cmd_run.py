@@ -11,7 +11,6 @@ from pathlib import Path
 
 from sim.attacks import ATTACK_KINDS, AttackKind
 from sim.cli import HelpFormatter, UsageError, int_at_least, output_dir
-from sim.figures import plot_trajectory
 from sim.methods import METHOD_NAMES
 from sim.metrics import compute_metrics
 from sim.runner import MAX_STEPS, simulate, write_csv
@@ -101,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
     metrics = compute_metrics(traj).as_dict()
     try:
         write_csv(traj, out / "trajectory.csv")
+        from sim.figures import plot_trajectory  # matplotlib: only the commands that draw
+
         plot_trajectory(traj, out / "figure.png")
         (out / "metrics.json").write_text(metrics_json(metrics))
         if args.rrd:

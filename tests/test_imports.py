@@ -1,0 +1,44 @@
+"""What a process on the bus imports before it can start.
+
+The daemon restarts under systemd after a fault, and in the emulated HIL VM its imports are most
+of its start-up (docs/vcan-vm.md): ``scipy.stats`` and ``scipy.signal`` each cost about 0.4 s on
+the host (x40 in the VM), matplotlib 0.3 s plus a font-cache build on a fresh home. The daemon and
+the bus tools (``sim vehicle``, ``sim attack``) need none of them; the commands that draw or run
+Monte Carlo import them when they run.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+HEAVY = ("scipy.stats", "scipy.signal", "matplotlib", "rerun")
+
+
+def _imported(code: str) -> set[str]:
+    probe = f"{code}\nimport sys\nprint(' '.join(sorted(sys.modules)))"
+    done = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=True
+    )
+    return set(done.stdout.split())
+
+
+@pytest.mark.parametrize(
+    "code",
+    [
+        "import rpic_can.service, rpic_can.cli",
+        # every subcommand's parser is built for `python -m sim vehicle|attack ...`
+        "import sim.cli; sim.cli.build_parser()",
+    ],
+)
+def test_the_daemon_and_the_bus_tools_start_without_the_heavy_libraries(code: str) -> None:
+    loaded = _imported(code)
+    heavy = sorted(m for m in loaded if m.split(".")[0] in HEAVY and m.startswith(HEAVY))
+    assert not heavy, f"{code!r} imports {heavy[:5]}"
+
+
+def test_the_probe_sees_a_heavy_import() -> None:
+    """The check above can fail: the figure module does import matplotlib."""
+    assert "matplotlib" in _imported("import sim.figures")
