@@ -148,6 +148,10 @@ VCAN_VM = ROOT / "tools" / "vcan_vm.py"
 VM_UNAVAILABLE = 120
 HIL_ARTIFACTS = ROOT / "out" / "hil"
 """Each HIL test's logs (daemon, vehicle, attacker, candump, truth) after ``dev.py hil``."""
+HIL_VM_S = "2400"
+"""The VM's limit for the whole vcan suite (s after boot): about 800 s on a quiet 2-core host,
+half as long again with one CPU burner beside it; each test's own budget (tests/hil/harness.py)
+says which one a starved VM could not finish."""
 HIL_PYTEST = ("-m", "pytest", "-m", "vcan", "tests/hil", "-p", "no:cacheprovider")
 
 
@@ -170,7 +174,7 @@ def hil(args: list[str]) -> int:
         os.environ["RPIC_CAN_HIL_ARTIFACTS"] = str(HIL_ARTIFACTS)
         return _pytest_rc(_run(PY, *HIL_PYTEST, *args))
     rel_py = PY.relative_to(ROOT)
-    vm_run = (sys.executable, VCAN_VM, "run", "--artifacts", HIL_ARTIFACTS)
+    vm_run = (sys.executable, VCAN_VM, "run", "--artifacts", HIL_ARTIFACTS, "--timeout", HIL_VM_S)
     rc = _run(*vm_run, "--", rel_py, *HIL_PYTEST, *args)
     if rc == VM_UNAVAILABLE and os.environ.get("CI") != "true":
         banner = "!" * 78

@@ -1,10 +1,17 @@
 """The HIL harness's starvation verdict (issue 13): a loaded VM fails a drive with a message
-that says it was starved, from the daemon's own loop records, not with a tracking error."""
+that says it was starved, from the daemon's own loop records or from the test's time budget
+running out, not with a tracking error or pytest-timeout's stack dump."""
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import pytest
-from hil.harness import assert_not_starved, starvation
+from hil import harness
+from hil.harness import TEST_BUDGET_S, Budget, Process, assert_not_starved, starvation
+
+SLEEPER = [sys.executable, "-c", "import time; print('up', flush=True); time.sleep(60)"]
 
 
 def test_a_daemon_that_kept_its_deadlines_was_not_starved() -> None:
@@ -22,3 +29,61 @@ def test_skipped_deadlines_or_a_latched_overrun_fault_say_starved() -> None:
     assert "LOOP_OVERRUN latched" in (starvation(late) or "")
     with pytest.raises(pytest.fail.Exception, match="the VM was starved, not the controller"):
         assert_not_starved("stopped after 500 ticks, 100 overruns")
+
+
+def test_the_budget_is_below_pytests_own_timeout() -> None:
+    text = (Path(__file__).parents[1] / "pyproject.toml").read_text()
+    pytest_timeout_s = float(text.split("\ntimeout = ")[1].split()[0])
+    assert TEST_BUDGET_S / pytest_timeout_s < 0.95  # room for the teardown
+
+
+def test_a_budget_cuts_every_wait_and_says_starved_with_what_took_how_long() -> None:
+    now = [100.0]
+    budget = Budget(300.0, clock=lambda: now[0])
+    assert budget.timeout_s(600.0) == 300.0 and not budget.spent()
+    now[0] += 250.0
+    budget.note("daemon started", 250.0)
+    assert budget.timeout_s(600.0) == pytest.approx(50.0) and budget.timeout_s(10.0) == 10.0
+    now[0] += 60.0
+    assert budget.spent() and budget.timeout_s(600.0) == 0.0
+    with pytest.raises(pytest.fail.Exception) as failed:
+        budget.starved("vehicle to print 'vehicle: running'", 60.0)
+    message = str(failed.value)
+    assert message.startswith("the VM was starved: still waiting for vehicle to print")
+    assert "this test's 300 s were spent (before that: daemon started in 250 s)" in message
+    with pytest.raises(ValueError, match="total_s"):
+        Budget(0.0)
+
+
+@pytest.mark.parametrize("wait", ["wait_for", "finish"])
+def test_a_process_still_starting_when_the_budget_runs_out_fails_as_starved(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, wait: str
+) -> None:
+    budget = Budget(0.5)
+    monkeypatch.setattr(harness, "_budget", budget)
+    budget.note("daemon started", 0.2)
+    process = Process(SLEEPER, tmp_path / "vehicle.log")
+    try:
+        with pytest.raises(pytest.fail.Exception, match="the VM was starved: still waiting for"):
+            if wait == "wait_for":
+                process.wait_for("vehicle: running", 600.0)
+            else:
+                process.finish(600.0)
+    finally:
+        process.proc.kill()
+        process.proc.wait(30)
+
+
+def test_a_process_that_misses_its_own_timeout_is_not_called_starved(tmp_path: Path) -> None:
+    harness.begin_test()
+    process = Process(SLEEPER, tmp_path / "vehicle.log")
+    try:
+        assert process.wait_for("up", 60.0) >= 0.0
+        with pytest.raises(pytest.fail.Exception, match="never printed") as failed:
+            process.wait_for("vehicle: running", 0.3)
+        assert "starved" not in str(failed.value)
+        with pytest.raises(pytest.fail.Exception, match="still running after"):
+            process.finish(0.3)
+    finally:
+        process.proc.kill()
+        process.proc.wait(30)

@@ -28,6 +28,8 @@ from pathlib import Path
 
 import pytest
 
+from hil.harness import Budget, begin_test
+
 CHANNEL_ENV = "RPIC_CAN_VCAN_CHANNEL"
 ARTIFACTS_ENV = "RPIC_CAN_HIL_ARTIFACTS"  # dev.py hil: out/hil (copied back from the VM)
 CAN_UTILS = ("candump", "cansend", "cangen")
@@ -185,6 +187,12 @@ def keep_artifacts(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[N
     root = os.environ.get(ARTIFACTS_ENV, "").strip()
     if root:
         shutil.copytree(tmp_path, Path(root) / request.node.name, dirs_exist_ok=True)
+
+
+@pytest.fixture(autouse=True)
+def test_budget() -> Budget:
+    """Each test's own time budget for its processes (hil/harness.py)."""
+    return begin_test()
 
 
 @pytest.fixture

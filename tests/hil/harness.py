@@ -19,7 +19,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import NoReturn
 
 import pytest
 
@@ -30,6 +32,10 @@ SIM = (sys.executable, "-m", "sim")
 TICK_S = 0.1
 CONTROL_S = 0.1  # the production control period
 START_TIMEOUT_S = 600.0  # Python start-up in the emulated VM takes tens of seconds
+TEST_BUDGET_S = 540.0
+"""The wall time one HIL test may spend on its processes (starting, driving, replaying): below
+pytest's 600 s per-test timeout (pyproject.toml), so a test on a starved VM fails saying so and
+what took how long, not with pytest-timeout's stack dump of a wait."""
 
 # Tracking tolerance against the shaped reference, on engaged ticks at least SETTLE_S after an
 # engagement or a set-speed change. The paper's cruise run (Fig. 5-6: a 5 -> 15 step under
@@ -87,11 +93,72 @@ plan_horizon_s = 1.0
 {section}"""
 
 
+class Budget:
+    """One HIL test's wall time: every wait on the VM's processes spends from it.
+
+    A process that is slow to start on a loaded host is not a failure by itself; a test whose
+    processes together outlast ``total_s`` is, and :meth:`starved` says so with the time each
+    step took, so a starved VM is never mistaken for a controller or harness fault.
+    """
+
+    def __init__(
+        self, total_s: float = TEST_BUDGET_S, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        if not total_s > 0:
+            raise ValueError(f"total_s: must be positive seconds, got {total_s}")
+        self.total_s = total_s
+        self._clock = clock
+        self._start = clock()
+        self.steps: list[tuple[str, float]] = []
+
+    def left_s(self) -> float:
+        """Seconds left (negative once overspent)."""
+        return self.total_s - (self._clock() - self._start)
+
+    def timeout_s(self, limit_s: float) -> float:
+        """``limit_s`` cut to what is left, never below zero."""
+        return max(0.0, min(limit_s, self.left_s()))
+
+    def spent(self) -> bool:
+        return self.left_s() <= 0.0
+
+    def note(self, step: str, took_s: float) -> None:
+        """Record that ``step`` ("daemon started", ...) took ``took_s`` seconds."""
+        self.steps.append((step, took_s))
+
+    def starved(self, waiting_for: str, waited_s: float) -> NoReturn:
+        done = ", ".join(f"{step} in {took:.0f} s" for step, took in self.steps) or "nothing"
+        pytest.fail(
+            f"the VM was starved: still waiting for {waiting_for} after {waited_s:.0f} s when "
+            f"this test's {self.total_s:.0f} s were spent (before that: {done}). On a quiet VM "
+            "each process starts in well under a minute (docs/vcan-vm.md); run the vcan suite "
+            "on a less loaded host.",
+            pytrace=False,
+        )
+
+
+_budget = Budget()
+
+
+def begin_test() -> Budget:
+    """A fresh :class:`Budget` for the test about to run (conftest calls this for each)."""
+    global _budget
+    _budget = Budget()
+    return _budget
+
+
+def budget() -> Budget:
+    """The running test's budget."""
+    return _budget
+
+
 class Process:
-    """A subprocess whose output lines are collected (and waited for) in the background."""
+    """A subprocess whose output lines are collected (and waited for) in the background.
+    Waits are cut to the running test's :func:`budget`."""
 
     def __init__(self, args: list[str], log: Path) -> None:
         self.log = log
+        self.name = log.stem
         self.lines: list[str] = []
         self._seen = threading.Condition()
         self.proc = subprocess.Popen(
@@ -113,14 +180,34 @@ class Process:
                     self.lines.append(line)
                     self._seen.notify_all()
 
-    def wait_for(self, text: str, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
+    def wait_for(self, text: str, timeout_s: float) -> float:
+        """Wait until the process prints a line containing ``text``; returns the seconds waited.
+        Fails when it exits first or ``timeout_s`` passes, or as starved when the test's budget
+        runs out first."""
+        start = time.monotonic()
+        deadline = start + budget().timeout_s(timeout_s)
         with self._seen:
             while not any(text in line for line in self.lines):
                 remaining = deadline - time.monotonic()
+                if remaining <= 0 and budget().spent() and self.proc.poll() is None:
+                    budget().starved(f"{self.name} to print {text!r}", time.monotonic() - start)
                 if remaining <= 0 or self.proc.poll() is not None:
                     pytest.fail(f"{self.log.name}: never printed {text!r}:\n{''.join(self.lines)}")
                 self._seen.wait(min(remaining, 1.0))
+        return time.monotonic() - start
+
+    def finish(self, timeout_s: float) -> int:
+        """Wait for the process to exit by itself; its exit status. Fails when it runs past
+        ``timeout_s``, or as starved when the test's budget runs out first."""
+        start = time.monotonic()
+        try:
+            rc = self.proc.wait(budget().timeout_s(timeout_s))
+        except subprocess.TimeoutExpired:
+            if budget().spent():
+                budget().starved(f"{self.name} to finish", time.monotonic() - start)
+            pytest.fail(f"{self.log.name}: still running after {timeout_s:.0f} s")
+        budget().note(f"{self.name} finished", time.monotonic() - start)
+        return rc
 
     def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 120.0) -> int:
         if self.proc.poll() is None:
@@ -144,7 +231,7 @@ def start_daemon(tmp_path: Path, channel: str, journal: Path | None = None) -> P
     run = [str(RPIC_CAN), "run", "--config", str(config)]
     daemon = Process(["nice", "-n", str(unit_nice()), *run], tmp_path / "daemon.log")
     try:
-        daemon.wait_for("running on socketcan", START_TIMEOUT_S)
+        budget().note("daemon started", daemon.wait_for("running on socketcan", START_TIMEOUT_S))
     except BaseException:
         kill_leftovers(daemon)
         raise
@@ -158,7 +245,7 @@ def start_attacker(tmp_path: Path, channel: str, kind: str, args: str) -> Proces
         [*SIM, "attack", "--channel", channel, "--kind", kind, *args.split()],
         tmp_path / "attacker.log",
     )
-    attacker.wait_for(f"attack: {kind}", START_TIMEOUT_S)
+    budget().note("attacker started", attacker.wait_for(f"attack: {kind}", START_TIMEOUT_S))
     return attacker
 
 
@@ -183,7 +270,7 @@ def start_vehicle(
     vehicle = Process(
         [*SIM, "vehicle", "--channel", channel, *args.split(), *extra], tmp_path / "vehicle.log"
     )
-    vehicle.wait_for("vehicle: running", START_TIMEOUT_S)
+    budget().note("vehicle started", vehicle.wait_for("vehicle: running", START_TIMEOUT_S))
     return vehicle, truth_csv
 
 
@@ -191,13 +278,20 @@ def replay_journal(tmp_path: Path, journal: Path) -> list[dict[str, str]]:
     """``rpic-can replay JOURNAL --check``: exit 0 means every tick's request and status frame
     came out byte for byte as the daemon sent them. Returns the replayed ticks."""
     out = tmp_path / "replay.csv"
-    done = subprocess.run(
-        [str(RPIC_CAN), "replay", str(journal), "--out", str(out), "--check"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=START_TIMEOUT_S,
-    )
+    start = time.monotonic()
+    try:
+        done = subprocess.run(
+            [str(RPIC_CAN), "replay", str(journal), "--out", str(out), "--check"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=budget().timeout_s(START_TIMEOUT_S),
+        )
+    except subprocess.TimeoutExpired:
+        if budget().spent():
+            budget().starved("rpic-can replay --check", time.monotonic() - start)
+        raise
+    budget().note("replay", time.monotonic() - start)
     assert done.returncode == 0, f"replay --check: {done.returncode}\n{done.stdout}{done.stderr}"
     with out.open(encoding="utf-8") as src:
         return list(csv.DictReader(line for line in src if not line.startswith("#")))

@@ -114,7 +114,7 @@ def test_cruise_on_a_real_bus_with_separate_processes(
     vehicle: Process | None = None
     try:
         vehicle, truth_csv = start_vehicle(tmp_path, channel, CRUISE_SCRIPT, CRUISE_S)
-        assert vehicle.proc.wait(CRUISE_S + START_TIMEOUT_S) == 0
+        assert vehicle.finish(CRUISE_S + START_TIMEOUT_S) == 0
         daemon_rc = daemon.stop(signal.SIGTERM)
     finally:
         kill_leftovers(daemon, vehicle)

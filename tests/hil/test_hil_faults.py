@@ -79,7 +79,7 @@ def test_compromised_wheel_bad_crc_frames_and_a_killed_vehicle_ecu(
         killed_at = time.time() - t0
         time.sleep(4.0)
         assert daemon.proc.poll() is None, "the service must keep running without the vehicle"
-        assert attacker.proc.wait(120) == 0
+        assert attacker.finish(120) == 0
         daemon_rc = daemon.stop(signal.SIGTERM)
     finally:
         kill_leftovers(daemon, attacker, vehicle)
@@ -176,7 +176,7 @@ def test_gnss_ramp_stopped_sensors_and_brake_on_a_real_bus(
             tmp_path, channel, SENSOR_FAULT_SCRIPT, FAULTS_DRIVE_S, *faults.split()
         )
         t0 = time.time()
-        assert vehicle.proc.wait(FAULTS_DRIVE_S + START_TIMEOUT_S) == 0
+        assert vehicle.finish(FAULTS_DRIVE_S + START_TIMEOUT_S) == 0
         daemon_rc = daemon.stop(signal.SIGTERM)
     finally:
         kill_leftovers(daemon, vehicle)
@@ -273,9 +273,9 @@ def test_a_bus_flood_leaves_the_service_on_its_deadlines(
         attacker.proc.send_signal(signal.SIGUSR1)
         attacker.wait_for("attack: injecting", 60.0)
         flood_start = time.monotonic()
-        assert attacker.proc.wait(FLOOD_FOR_S + 120) == 0
+        assert attacker.finish(FLOOD_FOR_S + 120) == 0
         flood_end = time.monotonic()
-        assert vehicle.proc.wait(FLOOD_DRIVE_S + START_TIMEOUT_S) == 0
+        assert vehicle.finish(FLOOD_DRIVE_S + START_TIMEOUT_S) == 0
         daemon_rc = daemon.stop(signal.SIGTERM)
     finally:
         kill_leftovers(daemon, attacker, vehicle)

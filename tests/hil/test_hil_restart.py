@@ -20,6 +20,7 @@ from hil.harness import (
     STEADY_SCRIPT,
     TICK_S,
     Process,
+    budget,
     hil_config,
     kill_leftovers,
     read_truth,
@@ -40,12 +41,16 @@ def read_events(path: Path) -> list[dict[str, object]]:
 
 
 def wait_for_event(path: Path, name: str, count: int, timeout_s: float) -> list[dict[str, object]]:
-    deadline = time.monotonic() + timeout_s
+    start = time.monotonic()
+    deadline = start + budget().timeout_s(timeout_s)
     while time.monotonic() < deadline:
         events = [e for e in read_events(path) if e["event"] == name]
         if len(events) >= count:
+            budget().note(f"supervisor {name} #{count}", time.monotonic() - start)
             return events
         time.sleep(0.2)
+    if budget().spent():
+        budget().starved(f"the supervisor's {name!r} event #{count}", time.monotonic() - start)
     pytest.fail(f"supervisor: no {count} {name!r} events within {timeout_s} s: {read_events(path)}")
 
 
