@@ -152,6 +152,7 @@ HIL_VM_S = "2400"
 """The VM's limit for the whole vcan suite (s after boot): about 800 s on a quiet 2-core host,
 half as long again with one CPU burner beside it; each test's own budget (tests/hil/harness.py)
 says which one a starved VM could not finish."""
+COMPILED_FOR_THE_VM = ("rpic_can", "sim", "tests", "tools")
 HIL_PYTEST = ("-m", "pytest", "-m", "vcan", "tests/hil", "-p", "no:cacheprovider")
 
 
@@ -173,6 +174,10 @@ def hil(args: list[str]) -> int:
     if _run(sys.executable, VCAN_VM, "check", "--setup") == 0:
         os.environ["RPIC_CAN_HIL_ARTIFACTS"] = str(HIL_ARTIFACTS)
         return _pytest_rc(_run(PY, *HIL_PYTEST, *args))
+    # The guest sees the work tree read-only: without byte code written here first, every
+    # Python process in it compiles the project's modules again in the emulated CPU (about 10 s
+    # a process; PYTHONDONTWRITEBYTECODE, set on some machines, means pytest left none).
+    _run(PY, "-m", "compileall", "-q", *(str(ROOT / d) for d in COMPILED_FOR_THE_VM))
     rel_py = PY.relative_to(ROOT)
     vm_run = (sys.executable, VCAN_VM, "run", "--artifacts", HIL_ARTIFACTS, "--timeout", HIL_VM_S)
     rc = _run(*vm_run, "--", rel_py, *HIL_PYTEST, *args)

@@ -81,3 +81,23 @@ def test_vcan_check_without_modprobe_or_ip_says_so_without_a_traceback(tmp_path:
     assert "Traceback" not in proc.stderr, proc.stderr
     assert proc.returncode == 1
     assert "host has no up rpicnone0" in proc.stdout
+
+
+def test_hil_in_the_vm_writes_the_projects_byte_code_first(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """The guest mounts the work tree read-only, so it cannot cache what it compiles."""
+    ran: list[tuple[str, ...]] = []
+
+    def run(*cmd: object) -> int:
+        ran.append(tuple(str(c) for c in cmd))
+        return 1 if "check" in ran[-1] else 0  # no vcan here: the VM path
+
+    monkeypatch.setattr(dev, "setup", lambda: None)
+    monkeypatch.setattr(dev, "_run", run)
+    monkeypatch.setattr(dev, "HIL_ARTIFACTS", tmp_path / "hil")
+    assert dev.hil([]) == 0
+    steps = [next((c for c in cmd if c in ("compileall", "run")), "") for cmd in ran]
+    assert steps.index("compileall") < steps.index("run"), ran
+    compiled = ran[steps.index("compileall")]
+    assert {str(ROOT / d) for d in ("rpic_can", "sim", "tests")} <= set(compiled)
