@@ -1,21 +1,20 @@
 """Tracking error over many seeds: the distribution behind the HIL suite's tracking tolerance.
 
-Runs the HIL cruise drive (``tests/hil/test_hil_cruise.py``: engage at about 5 m/s, 12 -> 15 m/s,
-a 3 % hill, +500 kg, 15 -> 11 m/s) in simulated time with :func:`sim.closed_loop.simulate` —
-the daemon's own CruiseControl, ideal timing — for every seed, with no attack and with the FL
-wheel biased by +2 m/s, in two configurations: the HIL one (10 Hz ticks, 0.1 s control) and
-the production default (100 Hz, 0.1 s). Per run: the largest and the rms |true speed − shaped
-reference| on engaged ticks at least 3 s after an engagement or a set-speed change, the true peak
-over all engaged ticks (transitions included), the 0.5 s mean acceleration range and the p99
-jerk (sim/ride.py). Prints the median and worst of each over the runs, and the runs beyond
-0.6 m/s with the time of their worst error. Usage: ``python benchmarks/bench_tracking.py
-[--seeds N]``.
+Runs the HIL cruise drive (:mod:`sim.hil_drive`, which ``tests/hil/test_hil_cruise.py`` runs on
+the bus: engage at about 5 m/s, 12 -> 15 m/s, a 3 % hill, +500 kg, 15 -> 11 m/s) in simulated
+time with :func:`sim.closed_loop.simulate` — the daemon's own CruiseControl, ideal timing — for
+every seed, with no attack and with the FL wheel biased by +2 m/s, in two configurations: the HIL
+one (10 Hz ticks, 0.1 s control) and the production default (100 Hz, 0.1 s). Per run: the
+largest and the rms |true speed − shaped reference| on the settled ticks (:mod:`sim.metrics`:
+engaged, 3 s after an engagement or a set-speed change), the true peak over all engaged ticks
+(transitions included), the 0.5 s mean acceleration range and the p99 jerk (sim/ride.py). Prints
+the median and worst of each over the runs, and the runs beyond 0.6 m/s with the time of their
+worst error. Usage: ``python benchmarks/bench_tracking.py [--seeds N]``.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 import tomllib
@@ -24,32 +23,15 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
-
-from hil.harness import SETTLE_S, hil_config  # noqa: E402
-from hil.test_hil_cruise import CRUISE_S, CRUISE_SCRIPT  # noqa: E402
+sys.path[:0] = [str(ROOT)]
 
 from rpic_can.config import ServiceConfig, parse_config  # noqa: E402
-from rpic_can.safety import GateState  # noqa: E402
-from sim.closed_loop import SimulatedTick, simulate  # noqa: E402
+from sim.closed_loop import simulate  # noqa: E402
 from sim.ecu import SensorAttack, script_from_dict  # noqa: E402
 from sim.fleet_runs import ride_trace  # noqa: E402
+from sim.hil_drive import CRUISE_S, CRUISE_SCRIPT, hil_config  # noqa: E402
+from sim.metrics import settled_mask  # noqa: E402
 from sim.ride import ride_metrics  # noqa: E402
-
-
-def settled_errors(rows: list[SimulatedTick]) -> tuple[np.ndarray, np.ndarray]:
-    """(times, errors) on engaged ticks at least SETTLE_S after an engagement or a set change."""
-    times, errors = [], []
-    since, last_set = -math.inf, math.nan
-    for row in rows:
-        r = row.result
-        same = r.set_speed_mps == last_set or (math.isnan(r.set_speed_mps) and math.isnan(last_set))
-        if r.state is not GateState.ENGAGED or not same:
-            since, last_set = r.time_s, r.set_speed_mps
-        if r.state is GateState.ENGAGED and r.time_s - since >= SETTLE_S:
-            times.append(r.time_s)
-            errors.append(row.true_speed_mps - r.reference_mps)
-    return np.array(times), np.array(errors)
 
 
 def main() -> int:
@@ -68,11 +50,14 @@ def main() -> int:
         for label, attacks in cases.items():
             for seed in range(args.seeds):
                 rows = simulate(config, script, CRUISE_S, attacks=attacks, seed=seed)
-                t, e = settled_errors(rows)
+                trace = ride_trace(rows, config.loop.tick_s)
+                settled = settled_mask(trace.engaged, trace.set_speed_mps, trace.tick_s)
+                t = trace.time_s[settled]
+                e = (trace.true_speed_mps - trace.reference_mps)[settled]
                 i = int(np.argmax(np.abs(e)))
                 worst.append(abs(e[i]))
                 rms.append(float(np.sqrt(np.mean(e**2))))
-                ride = ride_metrics(ride_trace(rows, config.loop.tick_s))
+                ride = ride_metrics(trace)
                 peak.append(ride.peak_error_mps)
                 accel_hi.append(ride.accel_05_max_mps2)
                 accel_lo.append(ride.accel_05_min_mps2)

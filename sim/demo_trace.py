@@ -20,6 +20,7 @@ import numpy.typing as npt
 
 from rpic_can.cruise import TickResult
 from rpic_can.safety import FaultCode, GateState
+from sim.metrics import ErrorStats, Settling
 from sim.ride import RideMetrics
 from sim.ride_stream import RideAccumulator
 
@@ -184,12 +185,10 @@ class DemoRecorder:
         self._time_offset_s = 0.0
         self._trusted_ticks: list[int] = []
         self.faults_seen: set[FaultCode] = set()
-        # The demo's own settled error (signed truth − reference).
-        self._since_s = -math.inf
-        self._last_set = math.nan
-        self.settled_ticks = 0
-        self._settled_sum_sq = 0.0
-        self._settled_max = 0.0
+        # The settled error by sim.metrics's rule, kept apart from the ride judge so that it
+        # survives a value the judge rejects.
+        self._settling = Settling(tick_s, settle_s)
+        self._settled = ErrorStats()
 
     @property
     def driven_s(self) -> float:
@@ -206,16 +205,19 @@ class DemoRecorder:
         return self.engaged_ticks / self.ticks if self.ticks else math.nan
 
     @property
+    def settled_ticks(self) -> int:
+        """Settled ticks so far (:mod:`sim.metrics`)."""
+        return self._settled.n
+
+    @property
     def settled_rms_mps(self) -> float:
         """RMS of truth − reference over the demo's settled ticks, m/s (NaN when none)."""
-        return (
-            math.sqrt(self._settled_sum_sq / self.settled_ticks) if self.settled_ticks else math.nan
-        )
+        return self._settled.rms
 
     @property
     def settled_max_mps(self) -> float:
         """Largest |truth − reference| over the demo's settled ticks, m/s (NaN when none)."""
-        return self._settled_max if self.settled_ticks else math.nan
+        return self._settled.max
 
     @property
     def trusted_share(self) -> dict[str, float]:
@@ -260,14 +262,8 @@ class DemoRecorder:
             self._trusted_ticks[i] += trusted
         if r.fault is not FaultCode.NONE:
             self.faults_seen.add(r.fault)
-        if not engaged or r.set_speed_mps != self._last_set:
-            self._since_s = r.time_s
-            self._last_set = r.set_speed_mps
-        if engaged and r.time_s - self._since_s >= self.settle_s:
-            error = abs(true_speed_mps - r.reference_mps)
-            self.settled_ticks += 1
-            self._settled_sum_sq += error * error
-            self._settled_max = max(self._settled_max, error)
+        if self._settling.step(engaged, r.set_speed_mps)[2]:
+            self._settled.add(abs(true_speed_mps - r.reference_mps))
         if self.ride_problem is None:
             try:
                 self.ride.add(

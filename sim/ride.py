@@ -5,12 +5,11 @@ every ``tick_s`` seconds; :func:`ride_metrics` turns it into a :class:`RideMetri
 
 Definitions (``k`` is a tick index, ``dt = tick_s``, ``v`` the true speed):
 
-* **Events.** An *engagement* is a rising edge of ``engaged`` (an engaged first tick counts
-  as one). A *set-speed change* is any tick whose ``set_speed_mps`` differs from the previous
-  tick's (NaN → value and value → NaN included, NaN → NaN not).
-* **Tracking.** ``e = |v − reference|``. *Settled* ticks are engaged ticks at least
-  ``settle_s`` (rounded up to whole ticks) after the latest engagement or set-speed change
-  (changes while disengaged count too). ``peak_error``/``rms_error`` use every engaged tick.
+* **Events and tracking** are :mod:`sim.metrics`'s (one definition for every judge): an
+  *engagement* is a rising edge of ``engaged``, a *set-speed change* a tick whose set speed
+  differs from the previous one's (NaN-aware); ``e = |v − reference|``; *settled* ticks are
+  engaged ticks at least ``settle_s`` (whole ticks) after the latest event;
+  ``peak_error``/``rms_error`` use every engaged tick.
 * **Acceleration.** ``a[k] = (v[k] − v[k−1]) / dt`` (``a[0]`` is NaN). A trailing mean over
   ``W`` seconds at tick ``k`` uses ``n = max(1, round(W / dt))`` ticks:
   ``(v[k] − v[k−n]) / (n dt)``; it is only used where every speed sample it rests on,
@@ -37,6 +36,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import numpy.typing as npt
+
+from sim.metrics import tracking_errors, tracking_events
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -362,10 +363,6 @@ def _min(values: FloatArray) -> float:
     return float(np.min(values)) if values.size else math.nan
 
 
-def _rms(values: FloatArray) -> float:
-    return float(np.sqrt(np.mean(values * values))) if values.size else math.nan
-
-
 def _check_params(**params: float) -> None:
     positive = ("accel_max_mps2", "decel_max_mps2", "envelope_jerk_mps3")
     for name, value in params.items():
@@ -411,22 +408,11 @@ def ride_metrics(
     v = trace.true_speed_mps
     eng = trace.engaged
     set_speed = trace.set_speed_mps
-    idx = np.arange(n)
 
-    # Events: engagements (rising edges) and set-speed changes (NaN-aware).
-    prev_eng = np.concatenate(([False], eng[:-1]))
-    rising = eng & ~prev_eng
-    same = (set_speed[1:] == set_speed[:-1]) | (np.isnan(set_speed[1:]) & np.isnan(set_speed[:-1]))
-    changed = np.concatenate(([False], ~same))
+    # Events (engagements, set-speed changes) and the tracking error: sim.metrics's rule.
+    rising, changed = tracking_events(eng, set_speed)
     event = rising | changed
-
-    # Tracking error.
-    err = np.abs(v - np.where(eng, trace.reference_mps, 0.0))
-    last_event = np.maximum.accumulate(np.where(event, idx, -1))
-    settle_ticks = math.ceil(settle_s / dt - 1e-9)
-    settled = eng & (last_event >= 0) & (idx - last_event >= settle_ticks)
-    err_settled = err[settled]
-    err_engaged = err[eng]
+    tracking = tracking_errors(v, trace.reference_mps, eng, set_speed, dt, settle_s)
     engaged_s = float(np.count_nonzero(eng)) * dt
 
     # Acceleration over trailing windows whose samples are all engaged.
@@ -493,11 +479,11 @@ def ride_metrics(
     ratios = [r / m for r, m in zip(reach, reach_min, strict=True) if math.isfinite(r) and m > 0.0]
 
     return RideMetrics(
-        settled_max_mps=_max(err_settled),
-        settled_rms_mps=_rms(err_settled),
-        settled_ticks=int(err_settled.size),
-        peak_error_mps=_max(err_engaged),
-        rms_error_mps=_rms(err_engaged),
+        settled_max_mps=tracking.settled_max_mps,
+        settled_rms_mps=tracking.settled_rms_mps,
+        settled_ticks=tracking.settled_ticks,
+        peak_error_mps=tracking.peak_mps,
+        rms_error_mps=tracking.rms_mps,
         engaged_s=engaged_s,
         accel_05_max_mps2=_max(mean05),
         accel_05_min_mps2=_min(mean05),

@@ -22,6 +22,7 @@ from array import array
 
 import numpy as np
 
+from sim.metrics import ErrorStats, Settling
 from sim.ride import (
     _ACCEL_WINDOW_S,
     _BRAKE_WINDOW_S,
@@ -109,7 +110,7 @@ class RideAccumulator:
         self.reach_band_mps = reach_band_mps
         self.envelope_jerk_mps3 = envelope_jerk_mps3
         self.exact_jerk_samples = exact_jerk_samples
-        self._settle_ticks = math.ceil(settle_s / dt - 1e-9)
+        self._settling = Settling(dt, settle_s)
         self._n05 = _window_ticks(_ACCEL_WINDOW_S, dt)
         self._n2 = _window_ticks(_BRAKE_WINDOW_S, dt)
         self._n01 = _window_ticks(_JERK_WINDOW_S, dt)
@@ -117,10 +118,9 @@ class RideAccumulator:
         self.ticks = 0
         self._prev_engaged = False
         self._prev_set = math.nan
-        self._last_event = -1
         self._run = 0  # engaged ticks in a row, this one included
-        self._settled = _Stats()
-        self._engaged = _Stats()
+        self._settled = ErrorStats()
+        self._engaged = ErrorStats()
         self._mean05_max = -math.inf
         self._mean05_min = math.inf
         self._mean05_n = 0
@@ -176,18 +176,13 @@ class RideAccumulator:
         ring = self._ring
         size = len(ring)
         ring[k % size] = v
-        rising = eng and not self._prev_engaged
-        changed = k > 0 and not (
-            target == self._prev_set or (math.isnan(target) and math.isnan(self._prev_set))
-        )
-        if rising or changed:
-            self._last_event = k
+        rising, changed, settled = self._settling.step(eng, target)
         self._run = self._run + 1 if eng else 0
 
         if eng:
             err = abs(v - ref)
             self._engaged.add(err)
-            if self._last_event >= 0 and k - self._last_event >= self._settle_ticks:
+            if settled:
                 self._settled.add(err)
         if self._run >= self._n05 + 1:
             mean = (v - ring[(k - self._n05) % size]) / (self._n05 * dt)
@@ -306,25 +301,3 @@ class RideAccumulator:
             reach_missed=sum(1 for r in reach if math.isnan(r)),
             overshoot_mps=self._overshoot,
         )
-
-
-class _Stats:
-    """Count, maximum and sum of squares of values ≥ 0."""
-
-    def __init__(self) -> None:
-        self.n = 0
-        self._max = -math.inf
-        self._sum_sq = 0.0
-
-    def add(self, value: float) -> None:
-        self.n += 1
-        self._max = max(self._max, value)
-        self._sum_sq += value * value
-
-    @property
-    def max(self) -> float:
-        return self._max if self.n else math.nan
-
-    @property
-    def rms(self) -> float:
-        return math.sqrt(self._sum_sq / self.n) if self.n else math.nan

@@ -18,6 +18,7 @@ from rpic_can.cruise import gate_config
 from rpic_can.safety import FaultCode, GateState
 from sim.closed_loop import SimulatedTick, simulate
 from sim.ecu import DriverEvent, DriverScript, SensorAttack
+from sim.metrics import settled_mask
 
 CONFIG = ServiceConfig()
 TICK = CONFIG.loop.tick_s
@@ -46,16 +47,13 @@ def run(
     return simulate(CONFIG, script, duration_s, attacks=attacks, silenced=silenced, seed=3)
 
 
-def settled(rows: list[SimulatedTick], after_change_s: float = 3.0) -> np.ndarray:
-    """Engaged ticks at least ``after_change_s`` after engagement or a set-speed change."""
-    keep = np.zeros(len(rows), dtype=bool)
-    since, last_set = -math.inf, math.nan
-    for i, row in enumerate(rows):
-        r = row.result
-        if r.state is not GateState.ENGAGED or r.set_speed_mps != last_set:
-            since, last_set = r.time_s, r.set_speed_mps
-        keep[i] = r.state is GateState.ENGAGED and r.time_s - since >= after_change_s
-    return keep
+def settled(rows: list[SimulatedTick]) -> np.ndarray:
+    """The settled ticks (:func:`sim.metrics.settled_mask`)."""
+    return settled_mask(
+        [row.result.state is GateState.ENGAGED for row in rows],
+        [row.result.set_speed_mps for row in rows],
+        CONFIG.loop.tick_s,
+    )
 
 
 def errors(rows: list[SimulatedTick]) -> np.ndarray:

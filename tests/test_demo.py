@@ -365,18 +365,6 @@ def assert_same_metrics(got: RideMetrics, want: RideMetrics, p99_rel: float = 0.
             assert a == b, f.name
 
 
-def old_settled_error(ticks: list[tuple[TickResult, float]]) -> tuple[int, float, float]:
-    """The summary's settled error as the demo computed it over every row it kept."""
-    since, last_set, errors = -math.inf, math.nan, []
-    for r, truth in ticks:
-        if r.state is not GateState.ENGAGED or r.set_speed_mps != last_set:
-            since, last_set = r.time_s, r.set_speed_mps
-        if r.state is GateState.ENGAGED and r.time_s - since >= 3.0:
-            errors.append(truth - r.reference_mps)
-    e = np.array(errors)
-    return e.size, float(np.sqrt(np.mean(e**2))), float(np.max(np.abs(e)))
-
-
 def test_the_recorder_stays_bounded_and_its_summary_equals_the_full_series() -> None:
     ticks = synthetic_drive(40_000)
     recorder = DemoRecorder(TICK_S, max_bins=256, exact_jerk_samples=1_000)
@@ -391,11 +379,12 @@ def test_the_recorder_stays_bounded_and_its_summary_equals_the_full_series() -> 
     assert recorder.ride.stored_samples == 0 and not recorder.ride.jerk_p99_exact
     ride = recorder.ride_metrics()
     assert ride is not None
-    assert_same_metrics(ride, batch_ride(ticks), p99_rel=1e-3)
-    n, rms, peak = old_settled_error(ticks)
-    assert recorder.settled_ticks == n
-    assert recorder.settled_rms_mps == pytest.approx(rms, rel=1e-9)
-    assert recorder.settled_max_mps == peak
+    batch = batch_ride(ticks)
+    assert_same_metrics(ride, batch, p99_rel=1e-3)
+    # The demo's own settled error is sim.metrics's, the one the batch judge uses too.
+    assert recorder.settled_ticks == batch.settled_ticks > 30_000
+    assert recorder.settled_rms_mps == pytest.approx(batch.settled_rms_mps, rel=1e-9)
+    assert recorder.settled_max_mps == batch.settled_max_mps
     engaged = [r.state is GateState.ENGAGED for r, _ in ticks]
     assert recorder.engaged_share == pytest.approx(float(np.mean(engaged)), abs=0)
     for i, s in enumerate(SENSORS):

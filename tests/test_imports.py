@@ -9,8 +9,10 @@ Monte Carlo import them when they run.
 
 from __future__ import annotations
 
+import ast
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -42,3 +44,24 @@ def test_the_daemon_and_the_bus_tools_start_without_the_heavy_libraries(code: st
 def test_the_probe_sees_a_heavy_import() -> None:
     """The check above can fail: the figure module does import matplotlib."""
     assert "matplotlib" in _imported("import sim.figures")
+
+
+def test_benchmarks_import_nothing_from_the_tests() -> None:
+    """What a benchmark measures lives in the package or the simulator, not in a test module."""
+    root = Path(__file__).resolve().parents[1]
+    test_modules = {p.stem for p in (root / "tests").glob("*.py")} | {
+        p.name for p in (root / "tests").iterdir() if p.is_dir()
+    }
+    for bench in sorted((root / "benchmarks").glob("*.py")):
+        source = bench.read_text(encoding="utf-8")
+        assert '"tests"' not in source, f"{bench.name} puts tests/ on its path"
+        for node in ast.walk(ast.parse(source)):
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom)
+                else []
+            )
+            for name in names:
+                assert name.split(".")[0] not in test_modules | {"tests"}, (bench.name, name)

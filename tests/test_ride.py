@@ -9,6 +9,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
+from sim.metrics import Settling, settle_ticks, settled_mask, tracking_errors
 from sim.ride import RideTrace, acceleration_mps2, min_reach_time_s, ride_metrics
 
 FloatArray = npt.NDArray[np.float64]
@@ -139,6 +140,41 @@ def test_settling_counts_from_any_set_speed_change_nan_aware() -> None:
     # settled: ticks 30..39 (after the engagement at 0), 70..79, none after 80 (< 3 s left)
     assert m.settled_ticks == 20
     assert m.settled_max_mps == pytest.approx(0.1)
+
+
+def test_one_settled_rule_streamed_or_batched() -> None:
+    """sim.metrics's rule is the only one: the batch mask, the streaming Settling (the demo, the
+    streaming judge) and tracking_errors agree tick for tick on a drive with every kind of
+    event (engagements, changes while disengaged, NaN set speeds)."""
+    rng = np.random.default_rng(5)
+    n, dt = 3000, 0.1
+    engaged = np.repeat(rng.random(n // 100) < 0.8, 100)
+    set_speed = np.repeat(rng.choice([20.0, 25.0, math.nan], n // 50), 50)
+    mask = settled_mask(engaged, set_speed, dt)
+    settling = Settling(dt)
+    pairs = zip(engaged, set_speed, strict=True)
+    streamed = [settling.step(bool(e), float(s))[2] for e, s in pairs]
+    assert mask.tolist() == streamed and 0 < mask.sum() < engaged.sum()
+    speed = np.where(engaged, 20.0 + rng.normal(0, 0.1, n), 0.0)
+    errors = tracking_errors(speed, np.full(n, 20.0), engaged, set_speed, dt)
+    assert errors.settled_ticks == mask.sum()
+    assert errors.settled_max_mps == np.max(np.abs(speed - 20.0)[mask])
+    assert errors.peak_mps == np.max(np.abs(speed - 20.0)[engaged])
+    assert settle_ticks(0.1, 0.3) == 3 and settle_ticks(0.01) == 300
+
+
+def test_the_settled_rule_refuses_bad_input() -> None:
+    with pytest.raises(ValueError, match="tick_s: must be positive"):
+        settled_mask([True], [20.0], 0.0)
+    with pytest.raises(ValueError, match="settle_s: must be >= 0"):
+        Settling(0.1, -1.0)
+    with pytest.raises(ValueError, match="engaged, set_speed_mps: expected two 1-D series"):
+        settled_mask([True, True], [20.0], 0.1)
+    with pytest.raises(ValueError, match="expected one length"):
+        tracking_errors([1.0, 2.0], [1.0], [True, True], [20.0, 20.0], 0.1)
+    none = tracking_errors([], [], [], [], 0.1)
+    assert none.settled_ticks == 0 and math.isnan(none.settled_max_mps)
+    assert math.isnan(none.peak_mps) and math.isnan(none.rms_mps)
 
 
 def test_settled_is_nan_when_no_tick_qualifies() -> None:

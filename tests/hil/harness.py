@@ -1,4 +1,5 @@
-"""What the HIL tests share: the HIL configuration, the processes, ground truth and replay.
+"""What the HIL tests share: the processes, their time budget, ground truth and replay (the HIL
+configuration and cruise drive are :mod:`sim.hil_drive`'s, shared with the benchmarks).
 
 ``rpic-can run`` (the real CLI, the real SocketCAN bus), ``python -m sim vehicle`` and
 ``python -m sim attack`` run as subprocesses on vcan0; Debian's ``candump -L`` records the bus as
@@ -25,20 +26,20 @@ from typing import NoReturn
 
 import pytest
 
+from sim.hil_drive import TICK_S, hil_config
+
 ROOT = Path(__file__).resolve().parents[2]
 RPIC_CAN = Path(sys.executable).parent / "rpic-can"
 UNIT = ROOT / "service" / "rpic-can.service"
 SIM = (sys.executable, "-m", "sim")
-TICK_S = 0.1
-CONTROL_S = 0.1  # the production control period
 START_TIMEOUT_S = 600.0  # Python start-up in the emulated VM takes tens of seconds
 TEST_BUDGET_S = 540.0
 """The wall time one HIL test may spend on its processes (starting, driving, replaying): below
 pytest's 600 s per-test timeout (pyproject.toml), so a test on a starved VM fails saying so and
 what took how long, not with pytest-timeout's stack dump of a wait."""
 
-# Tracking tolerance against the shaped reference, on engaged ticks at least SETTLE_S after an
-# engagement or a set-speed change. The paper's cruise run (Fig. 5-6: a 5 -> 15 step under
+# Tracking tolerance against the shaped reference, on the settled ticks (sim.metrics: engaged, 3 s
+# after an engagement or a set-speed change). The paper's cruise run (Fig. 5-6: a 5 -> 15 step under
 # disturbances w in [-1, 0.01] per step) settles into a band of about +-1 of its set point, with
 # a lag; it gives no sharper figure. The simulator gives the distribution for this configuration
 # and the cruise drive: benchmarks/bench_tracking.py (the same CruiseControl in simulated time,
@@ -52,7 +53,6 @@ what took how long, not with pytest-timeout's stack dump of a wait."""
 # lying sensor is caught on the status masks.
 TRACK_MAX_MPS = 2.0
 TRACK_RMS_MPS = 0.4
-SETTLE_S = 3.0
 
 # A driver who drives at 9 m/s by hand, then engages cruise at 14 m/s at 8 s.
 STEADY_SCRIPT = """
@@ -67,30 +67,6 @@ time_s = 8.0
 engage = true
 set_speed_mps = 14.0
 """
-
-
-def hil_config(channel: str, journal: Path | None = None) -> str:
-    section = f'\n[journal]\npath = "{journal}"\n' if journal is not None else ""
-    return f"""
-[bus]
-interface = "socketcan"
-channel = "{channel}"
-
-[loop]
-rate_hz = {1 / TICK_S:g}
-control_period_s = {CONTROL_S}
-status_rate_hz = 5.0
-overrun_fault_s = 0.5
-
-[validity]
-stale_periods = 30.0
-bus_silence_s = 0.5
-
-# The emulated VM runs Python ~40x slower: a 1 s plan costs 20 % less in its worst case than the
-# 2 s one and tracks the HIL car as well (simulated: settled max 0.21 m/s either way).
-[controller]
-plan_horizon_s = 1.0
-{section}"""
 
 
 class Budget:

@@ -15,7 +15,6 @@ from pathlib import Path
 import pytest
 
 from hil.harness import (
-    SETTLE_S,
     START_TIMEOUT_S,
     TICK_S,
     TRACK_MAX_MPS,
@@ -29,56 +28,24 @@ from hil.harness import (
     start_vehicle,
 )
 from rpic_can.codec import Codec
-
-CRUISE_SCRIPT = """
-initial_speed_mps = 5.0
-
-[[event]]
-time_s = 0.5
-driver_speed_mps = 5.5
-
-[[event]]
-time_s = 4.0
-engage = true
-set_speed_mps = 12.0
-
-[[event]]
-time_s = 16.0
-set_speed_mps = 15.0
-
-[[event]]
-time_s = 24.0
-grade_percent = 3.0
-
-[[event]]
-time_s = 30.0
-extra_load_kg = 500.0
-
-[[event]]
-time_s = 36.0
-set_speed_mps = 11.0
-"""
-CRUISE_S = 46.0
+from sim.hil_drive import CRUISE_S, CRUISE_SCRIPT
+from sim.metrics import settled_mask
 
 
 def tracking_errors(ticks: list[dict[str, str]], truth: list[dict[str, float]]) -> list[float]:
-    """True speed minus the shaped reference on engaged ticks at least SETTLE_S after an
-    engagement or a set-speed change; the truth (every 0.2 s) interpolated at the tick times
-    (both on CLOCK_MONOTONIC)."""
+    """True speed minus the shaped reference on the settled ticks (sim.metrics's rule, the one
+    the simulator's judges use); the truth (every 0.2 s) interpolated at the tick times (both
+    on CLOCK_MONOTONIC)."""
     import numpy as np
 
     truth_t = np.array([r["monotonic_s"] for r in truth])
     truth_v = np.array([r["speed_mps"] for r in truth])
-    errors, since, last_set = [], -math.inf, ""
-    for tick in ticks:
-        now = float(tick["time_s"])
-        if tick["state"] != "engaged" or tick["set_speed_mps"] != last_set:
-            since, last_set = now, tick["set_speed_mps"]
-        settled = tick["state"] == "engaged" and now - since >= SETTLE_S
-        if settled and truth_t[0] <= now <= truth_t[-1]:
-            v = float(np.interp(now, truth_t, truth_v))
-            errors.append(v - float(tick["reference_mps"]))
-    return errors
+    times = np.array([float(t["time_s"]) for t in ticks])
+    reference = np.array([float(t["reference_mps"] or "nan") for t in ticks])
+    engaged = [t["state"] == "engaged" for t in ticks]
+    set_speed = [float(t["set_speed_mps"] or "nan") for t in ticks]
+    keep = settled_mask(engaged, set_speed, TICK_S) & (truth_t[0] <= times) & (times <= truth_t[-1])
+    return list(np.interp(times[keep], truth_t, truth_v) - reference[keep])
 
 
 def ride_accel_and_jerk(truth: list[dict[str, float]]) -> tuple[list[float], list[float]]:

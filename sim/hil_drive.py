@@ -1,0 +1,80 @@
+"""The HIL suite's cruise drive and service configuration, shared with the simulator.
+
+``tests/hil`` runs them on a real vcan bus (the daemon and ``python -m sim vehicle`` as separate
+processes); ``benchmarks/bench_tracking.py`` runs the same drive and configuration in simulated
+time over many seeds, which is where the HIL suite's tracking tolerance comes from. Data only:
+a driver script (``sim vehicle --script`` TOML) and a service configuration (TOML text).
+
+Rates: in the emulated VM Python runs ~40x slower than on the host, numpy's kernels more
+(docs/vcan-vm.md), so the service ticks at 10 Hz instead of 100 Hz; it designs every 0.1 s as
+in production (one tick a period).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["CONTROL_S", "CRUISE_S", "CRUISE_SCRIPT", "TICK_S", "hil_config"]
+
+TICK_S = 0.1
+"""The HIL service's tick, s."""
+CONTROL_S = 0.1
+"""Its control period, s (the production one)."""
+
+CRUISE_SCRIPT = """
+initial_speed_mps = 5.0
+
+[[event]]
+time_s = 0.5
+driver_speed_mps = 5.5
+
+[[event]]
+time_s = 4.0
+engage = true
+set_speed_mps = 12.0
+
+[[event]]
+time_s = 16.0
+set_speed_mps = 15.0
+
+[[event]]
+time_s = 24.0
+grade_percent = 3.0
+
+[[event]]
+time_s = 30.0
+extra_load_kg = 500.0
+
+[[event]]
+time_s = 36.0
+set_speed_mps = 11.0
+"""
+"""Engage at about 5 m/s; 12 -> 15 m/s, a 3 % hill, +500 kg, 15 -> 11 m/s."""
+CRUISE_S = 46.0
+"""The cruise drive's length, s."""
+
+
+def hil_config(channel: str, journal: Path | None = None) -> str:
+    """The HIL service configuration (TOML) on SocketCAN ``channel``, journaling to
+    ``journal`` when given."""
+    section = f'\n[journal]\npath = "{journal}"\n' if journal is not None else ""
+    return f"""
+[bus]
+interface = "socketcan"
+channel = "{channel}"
+
+[loop]
+rate_hz = {1 / TICK_S:g}
+control_period_s = {CONTROL_S}
+status_rate_hz = 5.0
+overrun_fault_s = 0.5
+
+[validity]
+stale_periods = 30.0
+bus_silence_s = 0.5
+
+# The emulated VM runs Python ~40x slower: a 1 s plan costs 20 % less in its worst case than the
+# 2 s one and tracks the HIL car as well (simulated: settled max 0.21 m/s either way).
+[controller]
+plan_horizon_s = 1.0
+{section}"""
