@@ -6,7 +6,10 @@ competes with the loop for the GIL — a harder setting than a vehicle, where th
 other computers). Prints tick jitter p50/p99/max, overruns, and CPU time per tick (the loop
 thread's own, and the whole process's). Targets: zero overruns, p99 jitter < 1 ms. Also the
 pause of one full garbage collection over the service's heap, with the start-up heap thawed
-and frozen (the loop runs frozen: CruiseService.run).
+and frozen (the loop runs frozen: CruiseService.run). Then a second run of the same length
+with stage timers (benchmarks/loop_stages.py) gives the loop thread's CPU per tick by stage:
+decode, validity, fusion, estimator, design + plan, gate, encode, send, status, journal,
+telemetry, and the loop's own bookkeeping.
 
     .venv/bin/python benchmarks/bench_service.py [--duration 60] [--telemetry FILE.rrd]
 """
@@ -31,47 +34,24 @@ from rpic_can.service import CruiseService
 from sim.demo import demo_script
 from sim.ecu import VehicleEcu, run_realtime
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from loop_stages import StageTimer, instrument
+
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=60.0)
+    parser.add_argument("--duration", type=float, default=60.0, help="s, each of the two runs")
     parser.add_argument("--telemetry", type=Path, default=None, help="also save an .rrd")
     args = parser.parse_args()
 
-    channel = f"bench-{os.getpid()}"
-    config = ServiceConfig.model_validate(
-        {"bus": {"interface": "virtual", "channel": channel}}
-    ).model_copy(update={"telemetry": TelemetrySinkConfig(save_path=args.telemetry)})
-    ecu_bus = can.Bus(interface="virtual", channel=channel)
-    service_bus = can.Bus(interface="virtual", channel=channel)
-    engaged = [0]
-
-    def count(result: object) -> None:
-        engaged[0] += getattr(result, "state", None) is GateState.ENGAGED
-
-    stop = threading.Event()
-    ecu = threading.Thread(
-        target=run_realtime,
-        args=(VehicleEcu(demo_script()), ecu_bus, args.duration + 1.0),
-        kwargs={"stop": stop},
-        daemon=True,
-    )
-    service = CruiseService(config, service_bus, notifier=Notifier({}), on_tick=count)
-    ecu.start()
-    cpu0, wall0 = time.process_time(), time.monotonic()
-    service.run(args.duration)
-    cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
-    stop.set()
-    ecu.join(5.0)
-    service_bus.shutdown()
-    ecu_bus.shutdown()
-
+    service, engaged, cpu, wall = run_service(args.duration, args.telemetry, stages=False)
     stats = service.stats
     jitter = np.array(stats.jitter_s) * 1e3
     tick_cpu = np.array(stats.tick_cpu_s) * 1e6
-    print(f"service loop, {args.duration:g} s at {config.loop.rate_hz:g} Hz on the virtual bus")
+    rate_hz = service.config.loop.rate_hz
+    print(f"service loop, {args.duration:g} s at {rate_hz:g} Hz on the virtual bus")
     print(
-        f"  ticks {stats.ticks}, engaged {engaged[0] / max(stats.ticks, 1):.0%}, "
+        f"  ticks {stats.ticks}, engaged {engaged / max(stats.ticks, 1):.0%}, "
         f"overruns {stats.overruns} (target 0)"
     )
     p50, p99 = np.percentile(jitter, [50, 99])
@@ -81,7 +61,7 @@ def main() -> int:
     )
     print(
         f"  loop-thread CPU per tick: p50 {np.percentile(tick_cpu, 50):.0f} µs, "
-        f"p99 {np.percentile(tick_cpu, 99):.0f} µs"
+        f"p99 {np.percentile(tick_cpu, 99):.0f} µs (issue 12's target: p50 <= 200 µs)"
     )
     print(
         f"  process CPU (service + simulated car + receive threads): "
@@ -97,7 +77,62 @@ def main() -> int:
         f"{pause_frozen:.2f} ms with the start-up heap frozen as the loop runs "
         f"({pause_thawed / max(pause_frozen, 1e-3):.0f}x)"
     )
+
+    staged, _, _, _ = run_service(args.duration, None, stages=True)
+    timer = staged.stage_timer  # type: ignore[attr-defined]
+    total = np.array(staged.stats.tick_cpu_s) * 1e6
+    print(
+        f"loop-thread CPU per tick by stage, a second {args.duration:g} s run with stage timers "
+        f"(p50 {np.percentile(total, 50):.0f} µs per tick with them; mean, p50, p99 µs):"
+    )
+    rows = timer.breakdown_us(list(staged.stats.tick_cpu_s))
+    whole = sum(mean for mean, _, _ in rows.values())
+    for stage, (mean, q50, q99) in rows.items():
+        print(f"  {stage:15s} {mean:7.1f} {q50:7.1f} {q99:8.1f}   {100 * mean / whole:4.1f} %")
     return 0
+
+
+def run_service(
+    duration_s: float, telemetry: Path | None, *, stages: bool
+) -> tuple[CruiseService, int, float, float]:
+    """The service for ``duration_s`` against the simulated car: (service, engaged ticks,
+    process CPU s, wall s). With ``stages`` its tick's stages are timed (loop_stages)."""
+    channel = f"bench-{os.getpid()}-{int(stages)}"
+    config = ServiceConfig.model_validate(
+        {"bus": {"interface": "virtual", "channel": channel}}
+    ).model_copy(update={"telemetry": TelemetrySinkConfig(save_path=telemetry)})
+    ecu_bus = can.Bus(interface="virtual", channel=channel)
+    service_bus = can.Bus(interface="virtual", channel=channel)
+    engaged = [0]
+    timer: StageTimer | None = None
+
+    def count(result: object) -> None:
+        engaged[0] += getattr(result, "state", None) is GateState.ENGAGED
+        if timer is not None:
+            timer.end_tick()
+
+    stop = threading.Event()
+    ecu = threading.Thread(
+        target=run_realtime,
+        args=(VehicleEcu(demo_script()), ecu_bus, duration_s + 1.0),
+        kwargs={"stop": stop},
+        daemon=True,
+    )
+    service = CruiseService(config, service_bus, notifier=Notifier({}), on_tick=count)
+    if stages:
+        timer = instrument(service)
+        service.stage_timer = timer  # type: ignore[attr-defined]
+    ecu.start()
+    cpu0, wall0 = time.process_time(), time.monotonic()
+    try:
+        service.run(duration_s)
+    finally:
+        cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
+        stop.set()
+        ecu.join(5.0)
+        service_bus.shutdown()
+        ecu_bus.shutdown()
+    return service, engaged[0], cpu, wall
 
 
 def gc_pauses_ms(service: CruiseService) -> tuple[float, float]:
