@@ -149,9 +149,9 @@ VM_UNAVAILABLE = 120
 HIL_ARTIFACTS = ROOT / "out" / "hil"
 """Each HIL test's logs (daemon, vehicle, attacker, candump, truth) after ``dev.py hil``."""
 HIL_VM_S = "2400"
-"""The VM's limit for the whole vcan suite (s after boot): about 800 s on a quiet 2-core host,
-half as long again with one CPU burner beside it; each test's own budget (tests/hil/harness.py)
-says which one a starved VM could not finish."""
+"""The VM's limit for the whole vcan suite (s after boot): about 800 s on a quiet 2-core host;
+``$RPIC_CAN_HIL_VM_TIMEOUT_S`` sets another (a loaded host can need three times as long). Each
+test's own budget (tests/hil/harness.py) says which one a starved VM could not finish."""
 COMPILED_FOR_THE_VM = ("rpic_can", "sim", "tests", "tools")
 HIL_PYTEST = ("-m", "pytest", "-m", "vcan", "tests/hil", "-p", "no:cacheprovider")
 
@@ -179,7 +179,15 @@ def hil(args: list[str]) -> int:
     # a process; PYTHONDONTWRITEBYTECODE, set on some machines, means pytest left none).
     _run(PY, "-m", "compileall", "-q", *(str(ROOT / d) for d in COMPILED_FOR_THE_VM))
     rel_py = PY.relative_to(ROOT)
-    vm_run = (sys.executable, VCAN_VM, "run", "--artifacts", HIL_ARTIFACTS, "--timeout", HIL_VM_S)
+    vm_run = (
+        sys.executable,
+        VCAN_VM,
+        "run",
+        "--artifacts",
+        HIL_ARTIFACTS,
+        "--timeout",
+        os.environ.get("RPIC_CAN_HIL_VM_TIMEOUT_S", HIL_VM_S),
+    )
     rc = _run(*vm_run, "--", rel_py, *HIL_PYTEST, *args)
     if rc == VM_UNAVAILABLE and os.environ.get("CI") != "true":
         banner = "!" * 78

@@ -101,3 +101,10 @@ def test_hil_in_the_vm_writes_the_projects_byte_code_first(
     assert steps.index("compileall") < steps.index("run"), ran
     compiled = ran[steps.index("compileall")]
     assert {str(ROOT / d) for d in ("rpic_can", "sim", "tests")} <= set(compiled)
+    vm = ran[steps.index("run")]
+    assert vm[vm.index("--timeout") + 1] == dev.HIL_VM_S
+    monkeypatch.setenv("RPIC_CAN_HIL_VM_TIMEOUT_S", "5400")
+    ran.clear()
+    assert dev.hil([]) == 0
+    vm = next(cmd for cmd in ran if "run" in cmd)
+    assert vm[vm.index("--timeout") + 1] == "5400"
