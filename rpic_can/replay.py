@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, Any, Final, Literal
 
 from pydantic import BaseModel
 
-from rpic_can.codec import Codec, default_dbc_path
+from rpic_can.codec import COUNTER_MODULUS, Codec, default_dbc_path
 from rpic_can.config import ServiceConfig, parse_config
 from rpic_can.cruise import (
     CruiseControl,
@@ -308,7 +308,7 @@ class _Engine:
         data = self.codec.encode(
             "TORQUE_REQUEST", request_signals(result.command), self.torque_counter
         )
-        self.torque_counter = (self.torque_counter + 1) % 16
+        self.torque_counter = (self.torque_counter + 1) % COUNTER_MODULUS
         for f in forced:
             if f.at == "after":
                 self.cruise.force_fault(now_s, f.fault)
@@ -323,7 +323,7 @@ class _Engine:
 
     def encode_status(self, signals: dict[str, float | int]) -> bytes:
         data = self.codec.encode("RPIC_STATUS", signals, self.status_counter)
-        self.status_counter = (self.status_counter + 1) % 16
+        self.status_counter = (self.status_counter + 1) % COUNTER_MODULUS
         return data
 
 

@@ -37,7 +37,7 @@ from datetime import UTC, datetime
 import can
 
 from rpic_can import __version__
-from rpic_can.codec import Codec, default_dbc_path
+from rpic_can.codec import COUNTER_MODULUS, Codec, default_dbc_path
 from rpic_can.config import ServiceConfig
 from rpic_can.cruise import (
     CruiseControl,
@@ -567,13 +567,13 @@ class CruiseService:
 
     def _send_torque(self, command: TorqueCommand) -> SentFrame:
         sent = self._send("TORQUE_REQUEST", request_signals(command), self._torque_counter)
-        self._torque_counter = (self._torque_counter + 1) % 16
+        self._torque_counter = (self._torque_counter + 1) % COUNTER_MODULUS
         return sent
 
     def _send_status(self, r: TickResult) -> SentFrame:
         signals = status_signals(r, self.stats.overruns)
         sent = self._send("RPIC_STATUS", signals, self._status_counter)
-        self._status_counter = (self._status_counter + 1) % 16
+        self._status_counter = (self._status_counter + 1) % COUNTER_MODULUS
         return sent
 
     # ------------------------------------------------------------------ helpers

@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from rpic_can.codec import Codec
+from rpic_can.codec import COUNTER_MODULUS, Codec
 from rpic_can.config import ServiceConfig
 from rpic_can.cruise import CruiseControl, TickResult, validity_config
 from rpic_can.cruise_controller import CruiseController
@@ -73,7 +73,7 @@ def simulate(
             },
             counter,
         )
-        counter = (counter + 1) % 16
+        counter = (counter + 1) % COUNTER_MODULUS
         ecu.on_frame(request_id, data, now)
         ecu.advance(tick_s)
         out.append(SimulatedTick(result, ecu.vehicle.speed_mps, ecu.vehicle.torque_nm))

@@ -27,7 +27,7 @@ from collections import deque
 
 import can
 
-from rpic_can.codec import Codec
+from rpic_can.codec import COUNTER_MODULUS, Codec
 from sim.cli import HelpFormatter, float_above, float_at_least, open_bus
 
 __all__ = ["DelayLine", "register", "run"]
@@ -100,7 +100,7 @@ def _frame(codec: Codec, kind: str, message: str, counter: int) -> can.Message:
     signals = {name: 0 for name in spec.signals}
     if message == "GNSS_SPEED":
         signals["GNSS_SPEED_ACCURACY"] = 1
-    data = bytearray(codec.encode(message, signals, counter % 16))
+    data = bytearray(codec.encode(message, signals, counter % COUNTER_MODULUS))
     if kind == "bad-crc":
         data[0] ^= 0x5A
     return can.Message(arbitration_id=spec.frame_id, data=bytes(data), is_extended_id=False)

@@ -30,7 +30,7 @@ from typing import Any, TextIO
 import can
 import numpy as np
 
-from rpic_can.codec import Codec
+from rpic_can.codec import COUNTER_MODULUS, Codec
 from sim.vehicle_model import LongitudinalVehicle, VehicleParams
 
 __all__ = [
@@ -356,7 +356,7 @@ class VehicleEcu:
             if name in skip:
                 continue
             counter = self._counters.get(name, 0)
-            self._counters[name] = (counter + 1) % 16
+            self._counters[name] = (counter + 1) % COUNTER_MODULUS
             yield self.codec.encode_message(name, self._signals(name), counter)
 
     def truth(self) -> dict[str, float]:
