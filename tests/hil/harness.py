@@ -41,13 +41,14 @@ what took how long, not with pytest-timeout's stack dump of a wait."""
 # Tracking tolerance against the shaped reference, on the settled ticks (sim.metrics: engaged, 3 s
 # after an engagement or a set-speed change). The paper's cruise run (Fig. 5-6: a 5 -> 15 step under
 # disturbances w in [-1, 0.01] per step) settles into a band of about +-1 of its set point, with
-# a lag; it gives no sharper figure. The simulator gives the distribution for this configuration
-# and the cruise drive: benchmarks/bench_tracking.py (the same CruiseControl in simulated time,
-# 30 seeds without and 30 with a biased wheel) measured the runs' largest |v - r| at median
-# 0.44 m/s and worst 0.96 m/s, and their rms at median 0.10 and worst 0.15 m/s. The worst runs
-# are the end of the engagement ramp (lag) and a rare surge when a window straddling the load
-# change and the step down fits a near-zero input gain (docs/controller.md). The bounds are
-# about twice those worst cases, a margin for the VM's timing. They fail a controller that does
+# a lag; it gives no sharper figure. These bounds were set for the paper's window form, whose
+# simulated worst case on this drive was 0.96 m/s (rms 0.15). For the vehicle form the
+# simulator gives, for this configuration and the cruise drive (benchmarks/bench_tracking.py: the
+# same CruiseControl in simulated time, 30 seeds without and 30 with a biased wheel), the runs'
+# largest |v - r| at median 0.15 m/s and worst 0.24 m/s, their rms at median 0.036 and worst
+# 0.051 m/s; on a loaded VM (one CPU burner on the host) the cruise drive measured 0.22 / 0.050.
+# The bounds stay where they are because the fault drives' holds share them (a GNSS ramp, stopped
+# sensors, a flood), which the benchmark does not simulate. They fail a controller that does
 # not track: the paper's inverse fit freezes the torque (rms 6 m/s), and the lock-in
 # docs/controller.md describes lost 3.2 m/s on the hill (rms 1.2 m/s). A fusion that follows a
 # lying sensor is caught on the status masks.
