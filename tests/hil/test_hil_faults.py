@@ -292,7 +292,13 @@ def test_a_bus_flood_leaves_the_service_on_its_deadlines(
     assert sent >= 0.95 * FLOOD_RATE_HZ * FLOOD_FOR_S, sent_line
     # The emulated VM's kernel sends (or candump keeps) about 1650 of the 4000 frames/s asked
     # for; that is still six times the bus's normal traffic. Ask for a quarter of the rate.
-    assert flooded >= 0.25 * FLOOD_RATE_HZ * FLOOD_FOR_S, f"candump saw {flooded} of {sent}"
+    # candump does nothing but write what it receives: when it cannot keep a quarter, the VM
+    # did not give its receivers the CPU (on a loaded host it kept 6213 of 40048, and the
+    # daemon lost cruise-command frames with them), and nothing after this can be judged.
+    assert flooded >= 0.25 * FLOOD_RATE_HZ * FLOOD_FOR_S, (
+        f"the VM was starved: candump, which only writes what it receives, kept {flooded} of "
+        f"the {sent} flood frames (a quiet VM keeps about 1650 a second)"
+    )
 
     # Deadlines through the flood, from the daemon's own journal: ticks skipped and lateness.
     ticks = replay_journal(tmp_path, journal)
