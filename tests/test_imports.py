@@ -19,6 +19,11 @@ import pytest
 HEAVY = ("scipy.stats", "scipy.signal", "matplotlib", "rerun")
 
 
+def heavy_of(modules: set[str]) -> list[str]:
+    """The modules among ``modules`` that are one of HEAVY or inside one."""
+    return sorted(m for m in modules for h in HEAVY if m == h or m.startswith(h + "."))
+
+
 def _imported(code: str) -> set[str]:
     probe = f"{code}\nimport sys\nprint(' '.join(sorted(sys.modules)))"
     done = subprocess.run(
@@ -37,13 +42,15 @@ def _imported(code: str) -> set[str]:
 )
 def test_the_daemon_and_the_bus_tools_start_without_the_heavy_libraries(code: str) -> None:
     loaded = _imported(code)
-    heavy = sorted(m for m in loaded if m.split(".")[0] in HEAVY and m.startswith(HEAVY))
+    heavy = heavy_of(loaded)
     assert not heavy, f"{code!r} imports {heavy[:5]}"
 
 
-def test_the_probe_sees_a_heavy_import() -> None:
-    """The check above can fail: the figure module does import matplotlib."""
-    assert "matplotlib" in _imported("import sim.figures")
+@pytest.mark.parametrize("heavy", ["scipy.stats", "scipy.signal", "matplotlib"])
+def test_the_probe_sees_each_heavy_import(heavy: str) -> None:
+    """The check above can fail: importing any of them is seen."""
+    assert heavy_of(_imported(f"import {heavy}"))[:1] == [heavy]
+    assert heavy_of({"scipy", "scipy.special", "scipy.statsmodels_like", "matplotlibx"}) == []
 
 
 def test_benchmarks_import_nothing_from_the_tests() -> None:
