@@ -282,7 +282,13 @@ def test_a_bus_flood_leaves_the_service_on_its_deadlines(
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(daemon.lines)
     assert daemon_rc == 0, log
-    assert flood_end - t0 < FLOOD_DRIVE_S - 2, "the flood must end before the drive does"
+    # The attacker floods for FLOOD_FOR_S of its own clock; what it takes beyond that to start
+    # injecting and to exit is the VM's scheduling (quiet: well under a second).
+    assert flood_end - t0 < FLOOD_DRIVE_S - 2, (
+        f"the VM was starved: the attacker's {FLOOD_FOR_S:g} s flood took "
+        f"{flood_end - flood_start:.1f} s and ended {flood_end - t0:.1f} s into the "
+        f"{FLOOD_DRIVE_S:g} s drive; the flood must end 2 s before the drive does"
+    )
 
     # The flood happened: the attacker's count, and candump saw them on the bus.
     sent_line = next(line for line in attacker.lines if "attack: sent" in line)
