@@ -21,7 +21,6 @@ import argparse
 import os
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -33,7 +32,7 @@ from rpic_can.journal import JournalWriter, TickEntry, read_journal
 from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService, journal_header
 from sim.demo import demo_script
-from sim.ecu import VehicleEcu, run_realtime
+from sim.ecu import VehicleEcu, realtime_in_background
 
 
 def run_service(duration_s: float, journal: Path | None) -> tuple[CruiseService, float]:
@@ -44,22 +43,15 @@ def run_service(duration_s: float, journal: Path | None) -> tuple[CruiseService,
     ).model_copy(update={"journal": JournalConfig(path=journal)})
     ecu_bus = can.Bus(interface="virtual", channel=channel)
     service_bus = can.Bus(interface="virtual", channel=channel)
-    stop = threading.Event()
-    ecu = threading.Thread(
-        target=run_realtime,
-        args=(VehicleEcu(demo_script()), ecu_bus, duration_s + 1.0),
-        kwargs={"stop": stop},
-        daemon=True,
-    )
     service = CruiseService(config, service_bus, notifier=Notifier({}))
-    ecu.start()
-    wall0 = time.monotonic()
-    service.run(duration_s)
-    wall = time.monotonic() - wall0
-    stop.set()
-    ecu.join(5.0)
-    service_bus.shutdown()
-    ecu_bus.shutdown()
+    try:
+        with realtime_in_background(VehicleEcu(demo_script()), ecu_bus, duration_s + 1.0):
+            wall0 = time.monotonic()
+            service.run(duration_s)
+            wall = time.monotonic() - wall0
+    finally:
+        service_bus.shutdown()
+        ecu_bus.shutdown()
     return service, wall
 
 

@@ -20,7 +20,6 @@ import argparse
 import gc
 import os
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -32,7 +31,7 @@ from rpic_can.safety import GateState
 from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService
 from sim.demo import demo_script
-from sim.ecu import VehicleEcu, run_realtime
+from sim.ecu import VehicleEcu, realtime_in_background
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from loop_stages import StageTimer, instrument
@@ -111,25 +110,16 @@ def run_service(
         if timer is not None:
             timer.end_tick()
 
-    stop = threading.Event()
-    ecu = threading.Thread(
-        target=run_realtime,
-        args=(VehicleEcu(demo_script()), ecu_bus, duration_s + 1.0),
-        kwargs={"stop": stop},
-        daemon=True,
-    )
     service = CruiseService(config, service_bus, notifier=Notifier({}), on_tick=count)
     if stages:
         timer = instrument(service)
         service.stage_timer = timer  # type: ignore[attr-defined]
-    ecu.start()
-    cpu0, wall0 = time.process_time(), time.monotonic()
     try:
-        service.run(duration_s)
+        with realtime_in_background(VehicleEcu(demo_script()), ecu_bus, duration_s + 1.0):
+            cpu0, wall0 = time.process_time(), time.monotonic()
+            service.run(duration_s)
+            cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
     finally:
-        cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
-        stop.set()
-        ecu.join(5.0)
         service_bus.shutdown()
         ecu_bus.shutdown()
     return service, engaged[0], cpu, wall

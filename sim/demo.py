@@ -31,7 +31,7 @@ from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService
 from rpic_can.telemetry import RERUN_MISSING, rerun_available
 from sim.demo_trace import DemoRecorder
-from sim.ecu import DriverEvent, DriverScript, SensorAttack, VehicleEcu, run_realtime
+from sim.ecu import DriverEvent, DriverScript, SensorAttack, VehicleEcu, realtime_in_background
 from sim.ride import RideMetrics
 
 __all__ = [
@@ -434,28 +434,18 @@ class Demo:
             # float reads of the ECU thread's state: safe across threads
             recorder.add(result, ecu.vehicle.speed_mps, ecu.time_s)
 
-        stop = threading.Event()
-        ecu_thread = threading.Thread(
-            target=run_realtime,
-            args=(ecu, ecu_bus, o.duration_s + 1.0),
-            kwargs={"stop": stop},
-            name="vehicle-ecu",
-            daemon=True,
-        )
         service = CruiseService(config, service_bus, notifier=Notifier({}), on_tick=collect)
         self._service = service
         if self.stopped_by is not None:
             service.stop()
-        ecu_thread.start()
         failure: str | None = None
         try:
-            service.run(o.duration_s)
+            with realtime_in_background(ecu, ecu_bus, o.duration_s + 1.0):
+                service.run(o.duration_s)
         except Exception as error:  # logged by the service, after its inactive request
             failure = f"{type(error).__name__}: {error}"
             self.stopped_by = self.stopped_by or "an internal error"
         finally:
-            stop.set()
-            ecu_thread.join(timeout=5.0)
             service_bus.shutdown()
             ecu_bus.shutdown()
         png, figure_error = self._draw(recorder)

@@ -41,6 +41,7 @@ __all__ = [
     "SensorNoise",
     "VehicleEcu",
     "load_script",
+    "realtime_in_background",
     "run_realtime",
 ]
 
@@ -420,6 +421,29 @@ def run_realtime(
             k += 1
     finally:
         notifier.stop()
+
+
+@contextlib.contextmanager
+def realtime_in_background(
+    ecu: VehicleEcu, bus: can.BusABC, duration_s: float, *, name: str = "vehicle-ecu"
+) -> Iterator[threading.Thread]:
+    """:func:`run_realtime` on a daemon thread for the ``with`` block (the simulated car beside
+    an in-process service on python-can's virtual bus): started on entry, told to stop and
+    joined (at most 5 s) on exit, whatever ended the block."""
+    stop = threading.Event()
+    thread = threading.Thread(
+        target=run_realtime,
+        args=(ecu, bus, duration_s),
+        kwargs={"stop": stop},
+        name=name,
+        daemon=True,
+    )
+    thread.start()
+    try:
+        yield thread
+    finally:
+        stop.set()
+        thread.join(5.0)
 
 
 class _EcuListener(can.Listener):

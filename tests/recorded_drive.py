@@ -18,7 +18,6 @@ from __future__ import annotations
 import functools
 import os
 import tempfile
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +29,7 @@ from rpic_can.config import ServiceConfig, parse_config
 from rpic_can.cruise import TickResult
 from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService
-from sim.ecu import DriverEvent, DriverScript, SensorAttack, VehicleEcu, run_realtime
+from sim.ecu import DriverEvent, DriverScript, SensorAttack, VehicleEcu, realtime_in_background
 
 DURATION_S = 9.5
 # The injected faults are placed by time on the simulated car's clock, as its driver events are
@@ -137,20 +136,12 @@ def recorded_drive() -> Drive:
 
     service_bus.send = send  # type: ignore[method-assign]
 
-    stop = threading.Event()
-    ecu = threading.Thread(
-        target=run_realtime,
-        args=(VehicleEcu(SCRIPT, attacks=ATTACKS, seed=1), ecu_bus, DURATION_S + 5.0),
-        kwargs={"stop": stop},
-        daemon=True,
-    )
+    ecu = VehicleEcu(SCRIPT, attacks=ATTACKS, seed=1)
     origin[0] = time.monotonic()
-    ecu.start()
     try:
-        service.run(DURATION_S)
+        with realtime_in_background(ecu, ecu_bus, DURATION_S + 5.0):
+            service.run(DURATION_S)
     finally:
-        stop.set()
-        ecu.join(5.0)
         time.sleep(0.1)  # let the logger take the last frames
         log_notifier.stop()
         logger.stop()

@@ -19,7 +19,7 @@ import can
 from rpic_can import cli, cruise
 from rpic_can.codec import Codec
 from rpic_can.config import load_config
-from sim.ecu import DriverEvent, DriverScript, VehicleEcu, run_realtime
+from sim.ecu import DriverEvent, DriverScript, VehicleEcu, realtime_in_background
 
 SCRIPT = DriverScript(
     initial_speed_mps=5.0,
@@ -75,17 +75,8 @@ def main() -> int:
     recorder_bus = can.Bus(interface="virtual", channel=channel)
     notifier = can.Notifier(recorder_bus, [Recorder()])
     ecu_bus = can.Bus(interface="virtual", channel=channel)
-    stop = threading.Event()
-    ecu = threading.Thread(
-        target=run_realtime,
-        args=(VehicleEcu(SCRIPT), ecu_bus, 120.0),
-        kwargs={"stop": stop},
-        daemon=True,
-    )
-    ecu.start()
-    rc = cli.main(["run", "--config", config_path])
-    stop.set()
-    ecu.join(5.0)
+    with realtime_in_background(VehicleEcu(SCRIPT), ecu_bus, 120.0):
+        rc = cli.main(["run", "--config", config_path])
     notifier.stop()
     with open(record_path, "w", encoding="utf-8") as out:
         json.dump(frames, out)

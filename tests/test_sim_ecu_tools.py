@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import can
 import pytest
 
 from rpic_can.codec import Codec, FrameRejected, Reason
 from rpic_can.validity import Receiver, ValidityConfig
 from sim.cmd_attack import DelayLine, _frame
 from sim.cmd_vehicle import _parse_silence
-from sim.ecu import DriverScript, VehicleEcu
+from sim.ecu import DriverScript, VehicleEcu, realtime_in_background
 
 
 def test_attack_frames_fail_exactly_the_check_they_target() -> None:
@@ -129,3 +130,17 @@ def test_a_slow_injection_rate_does_not_outlast_the_duration_or_a_stop() -> None
         t0 = time.monotonic()
         _run_inject(args, tx, stop)
         assert time.monotonic() - t0 < 2.0
+
+
+def test_the_car_in_the_background_stops_when_its_block_ends_even_by_an_error() -> None:
+    from sim.demo import demo_script
+
+    bus = can.Bus(interface="virtual", channel=f"bg-{id(object())}")
+    ecu = VehicleEcu(demo_script())
+    try:
+        with pytest.raises(RuntimeError), realtime_in_background(ecu, bus, 3600.0) as thread:
+            assert thread.is_alive()
+            raise RuntimeError("the service failed")
+        assert not thread.is_alive()
+    finally:
+        bus.shutdown()
