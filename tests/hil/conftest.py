@@ -190,7 +190,7 @@ def keep_artifacts(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[N
 
 
 @pytest.fixture(autouse=True)
-def test_budget() -> Budget:
+def hil_budget() -> Budget:
     """Each test's own time budget for its processes (hil/harness.py)."""
     return begin_test()
 
