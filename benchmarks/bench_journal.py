@@ -29,8 +29,9 @@ import numpy as np
 
 from rpic_can.config import JournalConfig, ServiceConfig
 from rpic_can.journal import JournalWriter, TickEntry, read_journal
+from rpic_can.loop import journal_header
 from rpic_can.sdnotify import Notifier
-from rpic_can.service import CruiseService, journal_header
+from rpic_can.service import CruiseService
 from sim.demo import demo_script
 from sim.ecu import VehicleEcu, realtime_in_background
 
@@ -68,7 +69,7 @@ def loop_side_cost_s(entries: list[TickEntry], directory: Path) -> float:
     t0 = time.thread_time()
     for e in entries:
         # What CruiseService._tick does per tick with the journal on.
-        writer.tick(TickEntry(e.k, e.now_s, e.lateness_s, e.frames, e.forced, e.torque, e.status))
+        writer.tick(e)
     elapsed = time.thread_time() - t0
     writer.close(reason="stopped", ticks=len(entries), overruns=0, timeout_s=60.0)
     return elapsed / len(entries)

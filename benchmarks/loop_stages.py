@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+import rpic_can.loop as loop_module
 from rpic_can.service import CruiseService
 
 __all__ = ["STAGES", "StageTimer", "instrument"]
@@ -107,7 +108,7 @@ def instrument(service: CruiseService) -> StageTimer:
         (cruise, "tick", "decision, rest"),
         (codec, "encode", "encode"),
         (service.bus, "send", "send"),
-        (service, "_send_status", "status signals"),
+        (loop_module, "status_signals", "status signals"),
         (service, "_record", "telemetry"),
         (service.telemetry, "log", "telemetry"),
     ]

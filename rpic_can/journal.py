@@ -11,11 +11,15 @@ is in docs/replay.md; the records are, by ``"type"``:
              the file a run starts with, +1 per rotation), ``first_k``, the package and library
              versions, the DBC's SHA-256, the start time (UTC and monotonic s) and the full
              effective ``config``.
-``tick``     ``k`` (tick index on the deadline grid: skipped deadlines skip indices),
-             ``now_s`` (monotonic s), ``lateness_s``, ``frames`` (``[id, data hex, stamp s]``
-             in feed order), optional ``forced`` (``[{"at": "before"|"after", "fault": name}]``),
-             ``torque`` and, on status ticks, ``status`` (each ``{"counter", "signals",
-             "data", "sent"}``).
+``tick``     the tick's input (:class:`rpic_can.loop.TickInput`): ``now_s`` (monotonic s),
+             ``late_s`` (how late after the deadline the loop expected, s), ``frames``
+             (``[id, data hex, stamp s]`` in feed order); the send results (``sent`` in
+             ``torque`` and ``status``); and, to check a replay against, its output: ``k`` (tick
+             index on the deadline grid: skipped deadlines skip indices), ``lateness_s``
+             (after re-alignment), optional ``forced`` (``[{"at": "before"|"after", "fault":
+             name}]``), ``torque`` and, on status ticks, ``status`` (each ``{"counter",
+             "signals", "data", "sent"}``), the decision ``state``, ``fault``, ``trusted_mask``,
+             and ``overruns`` (the loop's count after the tick).
 ``final``    the inactive request sent at shutdown: ``reason``, ``now_s``, ``torque``.
 ``end``      written on a clean close: ``reason``, ``ticks``, ``overruns``.
 
@@ -25,15 +29,20 @@ records, writes them every ``flush_interval_s`` and rotates the file to ``PATH.1
 would pass ``max_bytes``. An I/O error is logged once and turns the journal off; the loop goes
 on. Nothing here touches the CAN bus: frames are ``(arbitration id, bytes, stamp)`` tuples.
 
-Reading (:func:`read_journal`) checks every line and names the file, line and field that is
-wrong (:class:`JournalError`); a truncated last line — the daemon killed mid-write — is skipped
-with a warning.
+Version 2 (this one) is written by the one loop (:mod:`rpic_can.loop`); a version-1 file (rpic_can
+before it) is refused with a clear error: its ticks lack the raw lateness the loop now decides
+from, so it would replay only approximately; replay it with the rpic_can that wrote it.
+
+Reading (:func:`read_journal`) takes plain or gzipped (``*.gz``) files, checks every line and
+names the file, line and field that is wrong (:class:`JournalError`); a truncated last line —
+the daemon killed mid-write — is skipped with a warning.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import gzip
 import hashlib
 import importlib.metadata
 import json
@@ -50,7 +59,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Final, Literal
 
-from rpic_can.safety import FaultCode
+from rpic_can.safety import FaultCode, GateState
 
 __all__ = [
     "FORMAT",
@@ -76,7 +85,7 @@ __all__ = [
 _LOG = logging.getLogger(__name__)
 
 FORMAT: Final = "rpic_can-tick-journal"
-VERSION: Final = 1
+VERSION: Final = 2
 
 Frame = tuple[int, bytes, float]
 """A received frame as fed to the validity layer: arbitration id, payload, stamp (monotonic s)."""
@@ -116,25 +125,35 @@ class ForcedFault:
 
 @dataclass(frozen=True)
 class TickEntry:
-    """One tick of the service loop.
+    """One tick of the service loop: its input, its send results and, to check against, its
+    output (:func:`rpic_can.loop.journal_entry` makes one from the loop's input and output).
 
     Attributes:
         k: tick index on the deadline grid ``start + k · tick_s`` (missed deadlines skip).
         now_s: the tick's time (monotonic s): validity is evaluated and faults stamped at it.
+        late_s: how late the tick started after the deadline the loop expected (s; the input).
         lateness_s: how late the tick started after its (re-aligned) deadline (s).
         frames: the frames drained this tick, in feed order.
         forced: faults forced this tick (loop overrun before it, send failures after it).
         torque: the TORQUE_REQUEST frame sent this tick.
         status: the RPIC_STATUS frame, on the ticks that send one.
+        state, fault, trusted_mask: the decision (gate state and latched fault after the tick,
+            the fusion's trusted sensors as a status-frame bit mask).
+        overruns: the loop's overrun count after this tick.
     """
 
     k: int
     now_s: float
+    late_s: float
     lateness_s: float
     frames: tuple[Frame, ...]
     forced: tuple[ForcedFault, ...]
     torque: SentFrame
-    status: SentFrame | None = None
+    status: SentFrame | None
+    state: GateState
+    fault: FaultCode
+    trusted_mask: int
+    overruns: int
 
 
 @dataclass(frozen=True)
@@ -247,6 +266,7 @@ def encode_record(record: Record) -> bytes:
             "type": "tick",
             "k": record.k,
             "now_s": record.now_s,
+            "late_s": record.late_s,
             "lateness_s": record.lateness_s,
             "frames": [[i, d.hex(), s] for i, d, s in record.frames],
         }
@@ -255,6 +275,10 @@ def encode_record(record: Record) -> bytes:
         obj["torque"] = _sent(record.torque)
         if record.status is not None:
             obj["status"] = _sent(record.status)
+        obj["state"] = record.state.name.lower()
+        obj["fault"] = record.fault.name.lower()
+        obj["trusted_mask"] = record.trusted_mask
+        obj["overruns"] = record.overruns
     elif isinstance(record, JournalHeader):
         obj = {
             "type": "header",
@@ -584,10 +608,10 @@ class Journal:
         lines = 0
         for path in self.paths:
             try:
-                with open(path, "rb") as fh:
+                with _open(path) as fh:
                     while chunk := fh.read(1 << 20):
                         lines += chunk.count(b"\n")
-            except OSError:
+            except (OSError, EOFError, JournalError):
                 return 0
             lines -= 1  # the header
         return max(lines, 0)
@@ -596,9 +620,9 @@ class Journal:
 def looks_like_journal(path: Path) -> bool:
     """Whether ``path`` starts like a journal (a JSON object), judging by its first bytes."""
     try:
-        with open(path, "rb") as fh:
-            head = fh.read(64).lstrip()
-    except OSError:
+        with _open(path) as fh:
+            head: bytes = fh.read(64).lstrip()
+    except (OSError, EOFError, JournalError):
         return False
     return head.startswith(b"{")
 
@@ -634,6 +658,8 @@ def read_journal(paths: Path | str | Sequence[Path | str]) -> Journal:
 
 def _open(path: Path) -> Any:
     try:
+        if path.name.endswith(".gz"):
+            return gzip.open(path, "rb")
         return open(path, "rb")
     except FileNotFoundError:
         raise JournalError(f"{path}: no such file") from None
@@ -641,6 +667,11 @@ def _open(path: Path) -> Any:
         raise JournalError(f"{path}: is a directory, not a journal") from None
     except OSError as error:
         raise JournalError(f"{path}: cannot be read: {error.strerror}") from None
+
+
+def _why(error: OSError | EOFError) -> str:
+    """An I/O error in a few words (a gzip error has no ``strerror``)."""
+    return str(getattr(error, "strerror", None) or error or type(error).__name__)
 
 
 _MAX_HEADER_BYTES: Final = 1 << 20
@@ -651,8 +682,8 @@ def _read_header(path: Path) -> JournalHeader:
     with _open(path) as fh:
         try:
             raw = fh.readline(_MAX_HEADER_BYTES)
-        except OSError as error:
-            raise JournalError(f"{path}: cannot be read: {error.strerror}") from None
+        except (OSError, EOFError) as error:
+            raise JournalError(f"{path}: cannot be read: {_why(error)}") from None
     where = f"{path} line 1"
     if not raw.strip():
         raise JournalError(f"{where}: empty, not a journal")
@@ -677,8 +708,8 @@ def _records(path: Path, warnings: list[str]) -> Iterator[tuple[str, Body]]:
         while True:
             try:
                 raw = fh.readline()
-            except OSError as error:
-                raise JournalError(f"{path}: cannot be read: {error.strerror}") from None
+            except (OSError, EOFError) as error:
+                raise JournalError(f"{path}: cannot be read: {_why(error)}") from None
             if pending is not None:
                 cut = not raw and not pending[1].endswith(b"\n")  # a last line cut short
                 record = _record(path, *pending, cut=cut, warnings=warnings)
@@ -763,6 +794,13 @@ def _parse_header(obj: Mapping[str, Any], where: str) -> JournalHeader:
     if obj.get("format") != FORMAT:
         raise JournalError(f"{where}: format: expected {FORMAT!r}, got {obj.get('format')!r}")
     version = _get(obj, "version", int, where)
+    if version == 1:
+        raise JournalError(
+            f"{where}: version: a version-1 journal (written by rpic_can "
+            f"{obj.get('package_version', '?')}, before the one-loop change); this rpic_can "
+            f"reads version {VERSION}, whose ticks hold the raw lateness the loop decides from. "
+            "Replay it with the rpic_can that wrote it, or record the drive again"
+        )
     if version != VERSION:
         raise JournalError(
             f"{where}: version: this rpic_can reads journal version {VERSION}, got {version}"
@@ -802,6 +840,8 @@ def _parse_sent(obj: Mapping[str, Any], where: str) -> SentFrame:
 
 
 _FAULTS = {code.name.lower(): code for code in FaultCode if code is not FaultCode.NONE}
+_ALL_FAULTS = {code.name.lower(): code for code in FaultCode}
+_STATES = {state.name.lower(): state for state in GateState}
 
 
 def _parse_tick(obj: Mapping[str, Any], where: str) -> TickEntry:
@@ -835,9 +875,27 @@ def _parse_tick(obj: Mapping[str, Any], where: str) -> TickEntry:
     now_s = _float(obj, "now_s", where)
     if not math.isfinite(now_s):
         raise JournalError(f"{where}: now_s: expected a finite number, got {now_s!r}")
+    late_s = _float(obj, "late_s", where)
+    if not math.isfinite(late_s):
+        raise JournalError(f"{where}: late_s: expected a finite number, got {late_s!r}")
+    state = _STATES.get(str(obj.get("state")))
+    if state is None:
+        raise JournalError(
+            f"{where}: state: unknown {obj.get('state')!r}; known: {sorted(_STATES)}"
+        )
+    latched = _ALL_FAULTS.get(str(obj.get("fault")))
+    if latched is None:
+        raise JournalError(
+            f"{where}: fault: unknown {obj.get('fault')!r}; known: {sorted(_ALL_FAULTS)}"
+        )
+    trusted_mask = _get(obj, "trusted_mask", int, where)
+    overruns = _get(obj, "overruns", int, where)
+    if trusted_mask < 0 or overruns < 0:
+        raise JournalError(f"{where}: trusted_mask and overruns are >= 0")
     return TickEntry(
         k=k,
         now_s=now_s,
+        late_s=late_s,
         lateness_s=_float(obj, "lateness_s", where),
         frames=tuple(frames),
         forced=tuple(forced),
@@ -845,4 +903,8 @@ def _parse_tick(obj: Mapping[str, Any], where: str) -> TickEntry:
         status=None
         if status is None
         else _parse_sent(_get(obj, "status", dict, where), f"{where}: status"),
+        state=state,
+        fault=latched,
+        trusted_mask=trusted_mask,
+        overruns=overruns,
     )

@@ -1,14 +1,15 @@
 """Re-run the service's decisions offline, tick by tick, from a tick journal or a bus log.
 
 From a tick journal (:mod:`rpic_can.journal`) the replay is exact: a fresh
-:class:`~rpic_can.validity.Receiver` and :class:`~rpic_can.cruise.CruiseControl`, built from
-the configuration in the journal's header (or one given instead), are fed each tick's drained
-frames with their receive stamps and evaluated at the tick's time; the faults the daemon forced
-are forced at the same points (loop overrun before the tick, send failures after it); the
-request and status frames are encoded with the same counters. Nothing on that path reads a
-clock or draws a random number (the controller's start-up excitation is a fixed pattern), so
-the replayed frames equal the journaled ones byte for byte, and any difference means the inputs,
-the configuration or the code differ from what the daemon ran. Floating-point results can
+:class:`~rpic_can.loop.ControlLoop` — the daemon's own tick — built from the configuration in
+the journal's header (or one given instead) is stepped with each tick's input as journaled (its
+time, how late it started, the drained frames with their receive stamps), and its sends are
+answered with the journaled send results; skipped deadlines, forced faults (loop overrun before
+the tick, send failures after it), counters and status frames then follow from the same code.
+Nothing on that path reads a clock or draws a random number (the controller's start-up
+excitation is a fixed pattern), so the replayed frames and decisions equal the journaled ones
+byte for byte, and any difference means the inputs, the configuration or the code differ from
+what the daemon ran. Floating-point results can
 differ in the last bits across numpy/BLAS builds or CPUs; the header records the versions and
 the replay says when they differ.
 
@@ -44,25 +45,19 @@ from typing import TYPE_CHECKING, Any, Final, Literal
 
 from pydantic import BaseModel
 
-from rpic_can.codec import COUNTER_MODULUS, Codec, default_dbc_path
+from rpic_can.codec import Codec, default_dbc_path
 from rpic_can.config import ServiceConfig, parse_config
-from rpic_can.cruise import (
-    CruiseControl,
-    TickResult,
-    request_signals,
-    status_signals,
-    validity_config,
-)
 from rpic_can.journal import (
-    ForcedFault,
     Frame,
     Journal,
     JournalHeader,
+    TickEntry,
     current_environment,
     file_sha256,
 )
-from rpic_can.safety import INACTIVE, FaultCode, GateState
-from rpic_can.validity import Receiver
+from rpic_can.loop import ControlLoop, TickInput, TickOutput, skipped_deadlines
+from rpic_can.safety import FaultCode, GateState
+from rpic_can.validity import is_classic_data_frame
 
 if TYPE_CHECKING:
     import can
@@ -109,6 +104,7 @@ TICK_COLUMNS: Final = (
     "logged_active",
     "match",
     "status_match",
+    "decision_match",
     "request_hex",
     "logged_hex",
 )
@@ -148,6 +144,8 @@ class ReplayTick:
             equal; None when there is nothing to compare.
         status_match: journal, on status ticks: the RPIC_STATUS payloads are equal (and a
             status frame is due exactly on the ticks the journal has one); else None.
+        decision_match: journal: the tick index, gate state, latched fault, trusted sensors,
+            forced faults and overrun count equal the journal's; else None.
     """
 
     k: int
@@ -171,11 +169,13 @@ class ReplayTick:
     logged_data: bytes | None
     request_match: bool | None
     status_match: bool | None = None
+    decision_match: bool | None = None
 
     @property
     def matches(self) -> bool | None:
         """False if anything compared differs, True if all compared is equal, None if none."""
-        verdicts = [v for v in (self.request_match, self.status_match) if v is not None]
+        compared = (self.request_match, self.status_match, self.decision_match)
+        verdicts = [v for v in compared if v is not None]
         return all(verdicts) if verdicts else None
 
 
@@ -280,70 +280,59 @@ class Replay:
 
 
 class _Engine:
-    """A fresh receiver and cruise control that run ticks as the daemon's loop does."""
+    """The daemon's loop (:class:`~rpic_can.loop.ControlLoop`) with its sends answered from the
+    record: each tick's ``sends`` say, in order, whether the bus took each frame."""
 
     def __init__(self, config: ServiceConfig) -> None:
         self.config = config
-        self.codec = Codec()
-        self.receiver = Receiver(self.codec, validity_config(config))
-        self.cruise = CruiseControl(config)
-        self.torque_counter = 0
-        self.status_counter = 0
-        self.ticks_run = 0
-        self.overrun_offset = 0
+        self._sends: list[bool] = []
+        self.loop = ControlLoop(config, self._transmit)
+        self.codec = self.loop.codec
         self.ticks_per_status = config.loop.ticks_per_status
         self.last_fault: tuple[int, FaultCode] | None = None
         """The last tick run in FAULT (its index in ticks run) and the fault."""
 
-    def tick(
-        self, k: int, now_s: float, frames: Iterable[Frame], forced: tuple[ForcedFault, ...]
-    ) -> tuple[TickResult, bytes, dict[str, float | int] | None]:
-        """Run one tick; returns the result, the request payload and the status signals due."""
-        for f in forced:
-            if f.at == "before":
-                self.cruise.force_fault(now_s, f.fault)
-        for arbitration_id, data, stamp in frames:
-            self.receiver.feed(arbitration_id, data, stamp)
-        result = self.cruise.tick(self.receiver.evaluate(now_s))
-        data = self.codec.encode(
-            "TORQUE_REQUEST", request_signals(result.command), self.torque_counter
-        )
-        self.torque_counter = (self.torque_counter + 1) % COUNTER_MODULUS
-        for f in forced:
-            if f.at == "after":
-                self.cruise.force_fault(now_s, f.fault)
-        status = None
-        if k % self.ticks_per_status == 0:
-            # The loop's k is the ticks run before this one plus the overruns so far.
-            status = status_signals(result, k - self.ticks_run + self.overrun_offset)
-        if result.state is GateState.FAULT:
-            self.last_fault = (self.ticks_run, result.fault)
-        self.ticks_run += 1
-        return result, data, status
+    @property
+    def ticks_run(self) -> int:
+        return self.loop.counters.ticks
 
-    def encode_status(self, signals: dict[str, float | int]) -> bytes:
-        data = self.codec.encode("RPIC_STATUS", signals, self.status_counter)
-        self.status_counter = (self.status_counter + 1) % COUNTER_MODULUS
-        return data
+    def _transmit(self, arbitration_id: int, data: bytes) -> str | None:
+        ok = self._sends.pop(0) if self._sends else True
+        return None if ok else "the send failed in the recorded run"
+
+    def tick(
+        self,
+        now_s: float,
+        late_s: float,
+        frames: Iterable[Frame],
+        forced: tuple[FaultCode, ...] = (),
+        sends: tuple[bool, ...] = (),
+    ) -> TickOutput:
+        """Run one tick of the loop; ``sends``: the recorded send results (default: all ok)."""
+        self._sends = list(sends)
+        ticks_before = self.ticks_run
+        out = self.loop.step(TickInput(now_s, late_s, tuple(frames), forced))
+        if out.result.state is GateState.FAULT:
+            self.last_fault = (ticks_before, out.result.fault)
+        return out
 
 
 def _row(
-    k: int,
     t0: float,
     frames: int,
-    forced: tuple[ForcedFault, ...],
-    result: TickResult,
-    data: bytes,
+    out: TickOutput,
     logged: tuple[float | None, bool | None, bytes | None],
     request_match: bool | None,
     status_match: bool | None,
+    decision_match: bool | None = None,
 ) -> ReplayTick:
+    result = out.result
     return ReplayTick(
-        k=k,
+        k=out.k,
         time_s=result.time_s,
         t_s=result.time_s - t0,
         frames=frames,
-        forced=tuple(f"{f.fault.name.lower()}@{f.at}" for f in forced),
+        forced=tuple(f"{f.fault.name.lower()}@{f.at}" for f in out.forced),
         state=result.state,
         fault=result.fault,
         trusted_mask=result.trusted_mask,
@@ -354,12 +343,13 @@ def _row(
         applied_nm=result.applied_nm,
         torque_nm=result.command.torque_nm,
         active=result.command.active,
-        data=data,
+        data=out.torque.data,
         logged_torque_nm=logged[0],
         logged_active=logged[1],
         logged_data=logged[2],
         request_match=request_match,
         status_match=status_match,
+        decision_match=decision_match,
     )
 
 
@@ -447,46 +437,42 @@ def _journal_ticks(
 ) -> Iterator[ReplayTick]:
     t0 = math.nan
     status_synced = journal.from_start
+    loop = engine.loop
     for entry in journal:
         if engine.ticks_run == 0:
             t0 = entry.now_s
-            if not journal.from_start:
-                engine.torque_counter = entry.torque.counter  # a mid-run segment
-        result, data, status = engine.tick(entry.k, entry.now_s, entry.frames, entry.forced)
+            if not journal.from_start:  # a mid-run segment: take up the daemon's counts
+                skipped = skipped_deadlines(entry.late_s, engine.config.loop.tick_s)
+                loop.k = entry.k - skipped
+                loop.counters.overruns = entry.overruns - skipped
+                loop.torque_counter = entry.torque.counter
+        if not status_synced and entry.status is not None:
+            loop.status_counter = entry.status.counter
+            status_synced = True
+        sends = (entry.torque.sent,) + (() if entry.status is None else (entry.status.sent,))
+        out = engine.tick(entry.now_s, entry.late_s, entry.frames, (), sends)
         status_match: bool | None = None
-        if status is not None:
-            if not status_synced and entry.status is not None:
-                # A mid-run segment: take the daemon's status counter and overrun count.
-                logged_overruns = int(entry.status.signals.get("OVERRUNS", 0))
-                engine.status_counter = entry.status.counter
-                engine.overrun_offset = logged_overruns - int(status["OVERRUNS"])
-                status = {**status, "OVERRUNS": logged_overruns}
-                status_synced = True
-            replayed_status = engine.encode_status(status)
-            status_match = entry.status is not None and entry.status.data == replayed_status
+        if out.status is not None:
+            status_match = entry.status is not None and entry.status.data == out.status.data
         elif entry.status is not None:
             status_match = False  # the journal has a status frame on a tick that sends none
         logged = entry.torque
         yield _row(
-            entry.k,
             t0,
             len(entry.frames),
-            entry.forced,
-            result,
-            data,
+            out,
             (
                 float(logged.signals.get("TORQUE_REQUEST", math.nan)),
                 bool(logged.signals.get("REQUEST_ACTIVE", 0)),
                 logged.data,
             ),
-            logged.data == data,
+            logged.data == out.torque.data,
             status_match,
+            _decision_match(entry, out),
         )
     final = journal.final
     if final is not None:
-        expected = engine.codec.encode(
-            "TORQUE_REQUEST", request_signals(INACTIVE), engine.torque_counter
-        )
+        expected = engine.loop.final().data  # the loop's own last frame, as the daemon's
         summary.final_match = final.torque.data == expected
         summary.clean_stop = final.reason == "stopped" and journal.end is not None
         if not summary.final_match:
@@ -503,6 +489,18 @@ def _journal_ticks(
     elif summary.exact:
         summary.notes.append("the journal has no final request (the daemon did not stop cleanly)")
     summary.warnings.extend(journal.warnings)
+
+
+def _decision_match(entry: TickEntry, out: TickOutput) -> bool:
+    r = out.result
+    return (
+        entry.k == out.k
+        and entry.state is r.state
+        and entry.fault is r.fault
+        and entry.trusted_mask == r.trusted_mask
+        and entry.forced == out.forced
+        and entry.overruns == out.overruns
+    )
 
 
 # ---------------------------------------------------------------------------------- bus log
@@ -564,7 +562,7 @@ class BusLog:
                     )
             if latest is None or stamp >= latest[1]:
                 latest = (where, stamp)
-            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+            if not is_classic_data_frame(msg):
                 continue
             self.frames_read += 1
             yield BusFrame(int(msg.arbitration_id), bytes(msg.data), stamp)
@@ -755,12 +753,13 @@ def _decoded_request(
 
 
 def _request_match(
-    result: TickResult, logged: tuple[float | None, bool | None, bytes | None]
+    out: TickOutput, logged: tuple[float | None, bool | None, bytes | None]
 ) -> bool | None:
     torque, active, _ = logged
     if torque is None or active is None:
         return None
-    return result.command.torque_nm == torque and result.command.active == active
+    command = out.result.command
+    return command.torque_nm == torque and command.active == active
 
 
 def _own_ids(codec: Codec) -> tuple[int, int]:
@@ -773,7 +772,7 @@ _FORCED_CODES: Final = frozenset(
 """Fault codes only the loop forces (they cannot come out of a replayed tick by themselves)."""
 
 
-def _forced_from_status(engine: _Engine, frame: BusFrame) -> ForcedFault | None:
+def _forced_from_status(engine: _Engine, frame: BusFrame) -> FaultCode | None:
     """The fault to force when the daemon's status reports a forced one the replay lacks.
 
     Not one the replay was in less than a status period ago: it left it on the driver's
@@ -782,7 +781,7 @@ def _forced_from_status(engine: _Engine, frame: BusFrame) -> ForcedFault | None:
     in FAULT until the driver's next engage. A new fault of the kind is forced by the status
     after (so a status period late at most, as any forced fault).
     """
-    if engine.cruise.gate.state is GateState.FAULT:
+    if engine.loop.cruise.gate.state is GateState.FAULT:
         return None
     try:
         signals = engine.codec.decode(frame.arbitration_id, frame.data).signals
@@ -798,7 +797,7 @@ def _forced_from_status(engine: _Engine, frame: BusFrame) -> ForcedFault | None:
         and engine.ticks_run - last[0] <= engine.ticks_per_status
     ):
         return None
-    return ForcedFault("before", code)
+    return code
 
 
 def _marker_ticks(
@@ -806,8 +805,7 @@ def _marker_ticks(
 ) -> Iterator[ReplayTick]:
     request_id, status_id = _own_ids(engine.codec)
     pending: list[Frame] = []
-    forced: tuple[ForcedFault, ...] = ()
-    k = 0
+    forced: tuple[FaultCode, ...] = ()
     t0: float | None = None
     last_s = -math.inf
     for frame in frames:
@@ -822,20 +820,18 @@ def _marker_ticks(
         now = frame.timestamp_s
         if now < last_s - MAX_STEP_BACK_S:
             raise BusLogError(
-                f"{source_name}: tick k={k}: its TORQUE_REQUEST at {now:.6f} s is before the "
-                f"previous one at {last_s:.6f} s: ticks cannot go back in time"
+                f"{source_name}: tick k={engine.loop.k}: its TORQUE_REQUEST at {now:.6f} s is "
+                f"before the previous one at {last_s:.6f} s: ticks cannot go back in time"
             )
         now = last_s = max(now, last_s)  # a request logged a little out of order
         if t0 is None:
             t0 = now
             logged_counter = frame.data[1] & 0x0F if len(frame.data) > 1 else 0
-            engine.torque_counter = logged_counter  # align the counters with the daemon's
-        result, data, _ = engine.tick(k, now, pending, forced)
+            engine.loop.torque_counter = logged_counter  # align the counters with the daemon's
+        out = engine.tick(now, 0.0, pending, forced)
         logged = _decoded_request(engine.codec, frame)
-        match = _request_match(result, logged)
-        yield _row(k, t0, len(pending), forced, result, data, logged, match, None)
+        yield _row(t0, len(pending), out, logged, _request_match(out, logged), None)
         pending, forced = [], ()
-        k += 1
 
 
 def _rate_ticks(frames: Iterable[BusFrame], engine: _Engine) -> Iterator[ReplayTick]:
@@ -843,18 +839,17 @@ def _rate_ticks(frames: Iterable[BusFrame], engine: _Engine) -> Iterator[ReplayT
     tick_s = engine.config.loop.tick_s
     t0: float | None = None
     k = 0
-    fed = 0
+    pending: list[Frame] = []
     # The last tick run, waiting for its request to show up on the bus.
-    held: tuple[TickResult, bytes, int, tuple[ForcedFault, ...]] | None = None
+    held: tuple[TickOutput, int] | None = None
     seen: BusFrame | None = None
-    forced: tuple[ForcedFault, ...] = ()
+    forced: tuple[FaultCode, ...] = ()
 
     def emit() -> ReplayTick:
         assert held is not None and t0 is not None
-        result, data, n, was_forced = held
+        out, n = held
         logged = _decoded_request(engine.codec, seen) if seen is not None else (None, None, None)
-        match = _request_match(result, logged)
-        return _row(k - 1, t0, n, was_forced, result, data, logged, match, None)
+        return _row(t0, n, out, logged, _request_match(out, logged), None)
 
     for frame in frames:
         if t0 is None:
@@ -862,8 +857,9 @@ def _rate_ticks(frames: Iterable[BusFrame], engine: _Engine) -> Iterator[ReplayT
         while frame.timestamp_s > t0 + k * tick_s:
             if held is not None:
                 yield emit()
-            result, data, _ = engine.tick(k, t0 + k * tick_s, (), forced)
-            held, seen, fed, forced = (result, data, fed, forced), None, 0, ()
+            out = engine.tick(t0 + k * tick_s, 0.0, pending, forced)
+            held, seen, forced = (out, len(pending)), None, ()
+            pending = []
             k += 1
         if frame.arbitration_id == request_id:
             # The request of the tick just run goes out within one tick of its time.
@@ -875,8 +871,7 @@ def _rate_ticks(frames: Iterable[BusFrame], engine: _Engine) -> Iterator[ReplayT
             if fault is not None:
                 forced = (fault,)
             continue
-        engine.receiver.feed(frame.arbitration_id, frame.data, frame.timestamp_s)
-        fed += 1
+        pending.append((frame.arbitration_id, frame.data, frame.timestamp_s))
     if held is not None:
         yield emit()
 
@@ -904,6 +899,7 @@ def tick_row(tick: ReplayTick) -> dict[str, Any]:
         "logged_active": None if tick.logged_active is None else int(tick.logged_active),
         "match": None if tick.request_match is None else int(tick.request_match),
         "status_match": None if tick.status_match is None else int(tick.status_match),
+        "decision_match": None if tick.decision_match is None else int(tick.decision_match),
         "request_hex": tick.data.hex(),
         "logged_hex": None if tick.logged_data is None else tick.logged_data.hex(),
     }

@@ -1,14 +1,15 @@
-"""The cruise-control service: a fixed-rate loop over a python-can bus.
+"""The cruise-control service: the real-time shell around the loop, over a python-can bus.
 
 Data flows one way (DESIGN.md §1): frames in (a :class:`can.Notifier` thread appends them to
-a queue, stamped with the monotonic clock) → each tick the loop drains the queue into the
-validity layer → :class:`~rpic_can.cruise.CruiseControl` decides → the torque request goes out
-every tick, the status frame at its own rate, telemetry on a side branch that never blocks.
+a queue, stamped with the monotonic clock) → each tick the shell drains the queue into one
+:meth:`~rpic_can.loop.ControlLoop.step` (validity, decision, request, status frame, forced
+faults: the tick's order lives there, not here) → the shell logs the step's events, tells
+systemd, journals the tick and hands telemetry its record on a side branch that never blocks.
 
-Timing: ticks sit on absolute monotonic deadlines ``start + k · tick`` (no drift). A tick
-that starts late is jitter; one that starts a whole period or more late is an overrun (the
-missed deadlines are skipped, not made up). Lateness beyond ``loop.overrun_fault_s`` latches
-the LOOP_OVERRUN fault. Overruns and jitter go to telemetry and the status frame.
+Timing: ticks sit on absolute monotonic deadlines ``start + k · tick`` (no drift); the shell
+sleeps to the deadline of the loop's next ``k`` and passes how late it woke. The loop skips
+missed deadlines (an overrun) and latches LOOP_OVERRUN beyond ``loop.overrun_fault_s``.
+Overruns and jitter go to telemetry and the status frame.
 
 Shutdown: SIGTERM/SIGINT (or :meth:`CruiseService.stop`) ends the loop after the current
 tick; the last torque frame sent is the inactive request; then STOPPING, journal and telemetry
@@ -28,35 +29,26 @@ import math
 import sys
 import threading
 import time
-import uuid
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 
 import can
 
-from rpic_can import __version__
-from rpic_can.codec import COUNTER_MODULUS, Codec, default_dbc_path
+from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
-from rpic_can.cruise import (
-    CruiseControl,
-    TickResult,
-    request_signals,
-    status_signals,
-    validity_config,
+from rpic_can.cruise import CruiseControl, TickResult, request_signals, validity_config
+from rpic_can.journal import FinalEntry, JournalWriter
+from rpic_can.loop import (
+    OWN_MESSAGES,
+    ControlLoop,
+    LoopCounters,
+    TickInput,
+    TickOutput,
+    journal_entry,
+    journal_header,
 )
-from rpic_can.journal import (
-    FinalEntry,
-    ForcedFault,
-    JournalHeader,
-    JournalWriter,
-    SentFrame,
-    TickEntry,
-    current_environment,
-    file_sha256,
-)
-from rpic_can.safety import INACTIVE, FaultCode, GateState, TorqueCommand
+from rpic_can.safety import FaultCode, GateState, TorqueCommand
 from rpic_can.sdnotify import Notifier, watchdog_interval_s
 from rpic_can.telemetry import (
     Telemetry,
@@ -65,13 +57,12 @@ from rpic_can.telemetry import (
     file_path_problem,
     sink_problems,
 )
-from rpic_can.validity import Receiver
+from rpic_can.validity import Receiver, is_classic_data_frame
 
 __all__ = [
     "BusOpenError",
     "CruiseService",
     "LoopStats",
-    "journal_header",
     "open_bus",
     "preflight",
     "receive_filters",
@@ -80,18 +71,11 @@ __all__ = [
 
 log = logging.getLogger("rpic_can.service")
 
-_CONTROLLER_STATUS_MEANING = {
-    "conservative": " (the car is not identified yet: planning with a cautious gain)",
-    "hold": " (no plan could be made: holding the last request)",
-    "designed": " (planning with the identified car)",
-}
-"""What a change of the controller's status means, for the log."""
-
 GIL_SWITCH_INTERVAL_S = 0.0005
 """How long another Python thread may hold the GIL while the loop waits (s)."""
 
-TX_FAILURES_FOR_BUS_FAULT = 10
-"""Consecutive failed sends (ticks) after which the bus is treated as faulty."""
+_LEVELS = {"info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}
+_TELEMETRY_LEVELS = {"info": "info", "warning": "warn", "error": "error"}
 
 
 @dataclass
@@ -99,6 +83,8 @@ class LoopStats:
     """Timing and bus counters of a running service.
 
     Attributes:
+        counters: the loop's own counts (:class:`~rpic_can.loop.LoopCounters`), also as the
+            read-only ``ticks``, ``overruns``, ``rx_frames``, ``tx_frames``, ``tx_errors``.
         ticks: ticks run.
         overruns: ticks that started one period or more after their deadline.
         jitter_s: lateness of every tick start (s), the most recent ``maxlen`` of them.
@@ -112,16 +98,32 @@ class LoopStats:
             longest one (s).
     """
 
-    ticks: int = 0
-    overruns: int = 0
+    counters: LoopCounters = field(default_factory=LoopCounters)
     jitter_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
     tick_cpu_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
-    rx_frames: int = 0
-    tx_frames: int = 0
-    tx_errors: int = 0
     slowest_tick: tuple[int, float, float] | None = None
     gc_runs: int = 0
     gc_longest_s: float = 0.0
+
+    @property
+    def ticks(self) -> int:
+        return self.counters.ticks
+
+    @property
+    def overruns(self) -> int:
+        return self.counters.overruns
+
+    @property
+    def rx_frames(self) -> int:
+        return self.counters.rx_frames
+
+    @property
+    def tx_frames(self) -> int:
+        return self.counters.tx_frames
+
+    @property
+    def tx_errors(self) -> int:
+        return self.counters.tx_errors
 
     def describe_timing(self) -> str:
         """One line on the ticks' CPU, the slowest tick and the collections (for the stop log)."""
@@ -156,10 +158,6 @@ class _GcTimer:
 
 class BusOpenError(OSError):
     """The configured CAN bus could not be opened; the message names interface and channel."""
-
-
-OWN_MESSAGES = ("TORQUE_REQUEST", "RPIC_STATUS")
-"""The frames the service sends (never received from the bus by it)."""
 
 
 def receive_filters(codec: Codec) -> list[can.typechecking.CanFilter]:
@@ -250,22 +248,6 @@ def make_telemetry(config: ServiceConfig, sensor_names: tuple[str, ...]) -> Tele
     )
 
 
-def journal_header(config: ServiceConfig, started_monotonic_s: float) -> JournalHeader:
-    """The tick journal's header for a run starting now (``started_monotonic_s`` on the loop's
-    clock): a fresh run id, this process's versions, the packaged DBC's hash, the config."""
-    return JournalHeader(
-        run_id=uuid.uuid4().hex,
-        segment=0,
-        first_k=0,
-        package_version=__version__,
-        environment=current_environment(),
-        dbc_sha256=file_sha256(default_dbc_path()),
-        started_utc=datetime.now(UTC).isoformat(timespec="milliseconds"),
-        started_monotonic_s=started_monotonic_s,
-        config=config.model_dump(mode="json"),
-    )
-
-
 class _FrameQueue(can.Listener):
     """Receive side: stamp each frame with the monotonic clock and queue it (never blocks)."""
 
@@ -275,7 +257,7 @@ class _FrameQueue(can.Listener):
         self.errors = 0
 
     def on_message_received(self, msg: can.Message) -> None:
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+        if not is_classic_data_frame(msg):
             self.errors += msg.is_error_frame
             return
         self.frames.append((msg.arbitration_id, bytes(msg.data), self._clock()))
@@ -313,9 +295,7 @@ class CruiseService:
         self.config = config
         self.clock = clock
         self.notify = notifier if notifier is not None else Notifier()
-        self.codec = Codec()
-        self.receiver = Receiver(self.codec, validity_config(config))
-        self.cruise = CruiseControl(config)
+        self.loop = ControlLoop(config, self._transmit)
         # Telemetry never keeps the controller from starting: a sink that cannot be opened is
         # logged and left out (Telemetry.disabled_sinks), the others go on.
         self.telemetry = (
@@ -328,17 +308,25 @@ class CruiseService:
             self.telemetry.close()
             raise
         self.on_tick = on_tick
-        self.stats = LoopStats()
+        self.stats = LoopStats(self.loop.counters)
         self._queue = _FrameQueue(clock)
         self._notifier: can.Notifier | None = None
         self._stop = threading.Event()
-        self._torque_counter = 0
-        self._status_counter = 0
-        self._tx_failures = 0
         self._last: TickResult | None = None
         self._status_text = ""
-        self._frame_ids = {name: self.codec.spec(name).frame_id for name in OWN_MESSAGES}
         self.journal: JournalWriter | None = None
+
+    @property
+    def codec(self) -> Codec:
+        return self.loop.codec
+
+    @property
+    def receiver(self) -> Receiver:
+        return self.loop.receiver
+
+    @property
+    def cruise(self) -> CruiseControl:
+        return self.loop.cruise
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -398,28 +386,15 @@ class CruiseService:
         start = self.clock()
         end = start + duration_s if duration_s is not None else math.inf
         next_watchdog = start
-        k = 0
         try:
             while not self._stop.is_set():
-                deadline = start + k * tick_s
+                deadline = start + self.loop.k * tick_s
                 if deadline >= end:
                     break
                 now = self._sleep_until(deadline)
-                late_by = now - deadline
-                lateness = late_by
-                if late_by >= tick_s:  # missed deadlines are skipped, not made up
-                    missed = int(late_by // tick_s)
-                    self.stats.overruns += missed
-                    k += missed
-                    deadline = start + k * tick_s
-                    lateness = now - deadline
-                self.stats.jitter_s.append(lateness)
                 cpu0, wall0 = time.thread_time(), time.perf_counter()
-                overrun_fault = late_by > self.config.loop.overrun_fault_s
-                if overrun_fault:
-                    late = f"{late_by * 1e3:.0f} ms late"
-                    self._force_fault(now, k, FaultCode.LOOP_OVERRUN, late)
-                self._tick(now, k, lateness, overrun_fault)
+                out = self._tick(now, now - deadline)
+                self.stats.jitter_s.append(out.lateness_s)
                 if watchdog_s is not None and now >= next_watchdog:
                     self.notify.watchdog()
                     next_watchdog = now + watchdog_s
@@ -427,9 +402,7 @@ class CruiseService:
                 self.stats.tick_cpu_s.append(cpu_s)
                 slowest = self.stats.slowest_tick
                 if slowest is None or wall_s > slowest[1]:
-                    self.stats.slowest_tick = (k, wall_s, cpu_s)
-                self.stats.ticks += 1
-                k += 1
+                    self.stats.slowest_tick = (out.k, wall_s, cpu_s)
         except BaseException:
             log.exception("internal error in the control loop: sending the inactive request")
             self._send_final("internal error")
@@ -458,78 +431,37 @@ class CruiseService:
 
     def _send_final(self, reason: str) -> None:
         """The last frame: the inactive request, journaled as the run's final record."""
-        sent = self._send_torque(INACTIVE)
+        sent = self.loop.final()
         if self.journal is not None:
             self.journal.final(FinalEntry(reason, self.clock(), sent))
 
     # ------------------------------------------------------------------ one tick
-    def _tick(self, now: float, k: int, lateness: float, overrun_fault: bool) -> None:
+    def _tick(self, now: float, late_s: float) -> TickOutput:
+        """Drain the receive queue, run the loop's step, then say what it did."""
         frames = self._queue.frames
-        drained = [frames.popleft() for _ in range(len(frames))]
-        for arbitration_id, data, stamp in drained:
-            self.receiver.feed(arbitration_id, data, stamp)
-        self.stats.rx_frames += len(drained)
-        snapshot = self.receiver.evaluate(now)
-        result = self.cruise.tick(snapshot)
-        torque = self._send_torque(result.command)
-        bus_fault = (
-            self._tx_failures >= TX_FAILURES_FOR_BUS_FAULT and result.state is GateState.ENGAGED
-        )
-        if bus_fault:
-            self._force_fault(
-                now, k, FaultCode.BUS_FAULT, f"{self._tx_failures} sends in a row failed"
-            )
-        status = None
-        if k % self.config.loop.ticks_per_status == 0:
-            status = self._send_status(result)
+        tick = TickInput(now, late_s, tuple([frames.popleft() for _ in range(len(frames))]))
+        out = self.loop.step(tick)
         if self.journal is not None and self.journal.active:
-            forced: tuple[ForcedFault, ...] = ()
-            if overrun_fault or bus_fault:
-                forced = (
-                    *((ForcedFault("before", FaultCode.LOOP_OVERRUN),) if overrun_fault else ()),
-                    *((ForcedFault("after", FaultCode.BUS_FAULT),) if bus_fault else ()),
-                )
-            self.journal.tick(TickEntry(k, now, lateness, tuple(drained), forced, torque, status))
-        if result.transition is not None:
-            t = result.transition
-            level = logging.ERROR if t.to_state is GateState.FAULT else logging.INFO
-            log.log(
-                level, "state %s -> %s (%s)", t.from_state.name, t.to_state.name, t.reason.value
-            )
-            self.telemetry.event(
-                k,
-                now,
-                f"{t.from_state.name} -> {t.to_state.name}: {t.reason}",
-                level="error" if level == logging.ERROR else "info",
-            )
-        if self._last is not None and result.controller_status is not self._last.controller_status:
-            why = _CONTROLLER_STATUS_MEANING.get(result.controller_status.value, "")
-            log.info("controller: %s%s", result.controller_status.value, why)
+            self.journal.tick(journal_entry(tick, out))
+        for event in out.events:
+            log.log(_LEVELS[event.level], "%s", event.text)
+            self.telemetry.event(out.k, now, event.text, level=_TELEMETRY_LEVELS[event.level])
+        result = out.result
         text = self._describe(result.state, result.fault)
         if text != self._status_text:
             self._status_text = text
             self.notify.status(text)
-        self.telemetry.log(self._record(result, lateness))
+        self.telemetry.log(self._record(out))
         self._last = result
         if self.on_tick is not None:
             self.on_tick(result)
-
-    def _force_fault(self, now: float, k: int, fault: FaultCode, why: str) -> None:
-        """Latch a fault the loop saw (overrun, bus) and say so where the gate's own faults go."""
-        transition = self.cruise.force_fault(now, fault).transition
-        if transition is None:
-            return  # already in FAULT: the first fault stays latched and was logged
-        text = (
-            f"{transition.from_state.name} -> {transition.to_state.name}: "
-            f"{transition.reason.value} ({why})"
-        )
-        log.error("state %s", text)
-        self.telemetry.event(k, now, text, level="error")
+        return out
 
     def _describe(self, state: GateState, fault: FaultCode) -> str:
         return f"state={state.name.lower()} fault={fault.name.lower()}"
 
-    def _record(self, r: TickResult, lateness: float) -> TickRecord:
+    def _record(self, out: TickOutput) -> TickRecord:
+        r = out.result
         return TickRecord(
             tick=r.tick,
             time_s=r.time_s,
@@ -543,38 +475,18 @@ class CruiseService:
             u_applied=r.applied_nm if math.isfinite(r.applied_nm) else None,
             state=r.state.name.lower(),
             fault=None if r.fault is FaultCode.NONE else r.fault.name.lower(),
-            jitter_s=lateness,
-            overruns=self.stats.overruns,
+            jitter_s=out.lateness_s,
+            overruns=out.overruns,
         )
 
     # ------------------------------------------------------------------ frames out
-    def _send(self, name: str, signals: dict[str, float | int], counter: int) -> SentFrame:
-        data = self.codec.encode(name, signals, counter)
-        msg = can.Message(arbitration_id=self._frame_ids[name], data=data, is_extended_id=False)
+    def _transmit(self, arbitration_id: int, data: bytes) -> str | None:
+        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
         try:
             self.bus.send(msg, timeout=0.002)
         except can.CanError as error:
-            self.stats.tx_errors += 1
-            self._tx_failures += 1
-            if self._tx_failures == 1:
-                log.warning("cannot send %s: %s", name, error)
-            return SentFrame(counter, signals, data, False)
-        if self._tx_failures >= TX_FAILURES_FOR_BUS_FAULT:
-            log.info("sending works again after %d failures", self._tx_failures)
-        self._tx_failures = 0
-        self.stats.tx_frames += 1
-        return SentFrame(counter, signals, data, True)
-
-    def _send_torque(self, command: TorqueCommand) -> SentFrame:
-        sent = self._send("TORQUE_REQUEST", request_signals(command), self._torque_counter)
-        self._torque_counter = (self._torque_counter + 1) % COUNTER_MODULUS
-        return sent
-
-    def _send_status(self, r: TickResult) -> SentFrame:
-        signals = status_signals(r, self.stats.overruns)
-        sent = self._send("RPIC_STATUS", signals, self._status_counter)
-        self._status_counter = (self._status_counter + 1) % COUNTER_MODULUS
-        return sent
+            return str(error) or type(error).__name__
+        return None
 
     # ------------------------------------------------------------------ helpers
     def _sleep_until(self, deadline: float) -> float:

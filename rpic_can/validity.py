@@ -49,6 +49,7 @@ __all__ = [
     "Receiver",
     "SpeedReading",
     "ValidityConfig",
+    "is_classic_data_frame",
 ]
 
 SPEED_SENSORS: tuple[str, ...] = ("FL", "FR", "RL", "RR", "GNSS")
@@ -269,6 +270,15 @@ class _Track:
     fix_received_s: float | None = None
 
 
+def is_classic_data_frame(message: can.Message) -> bool:
+    """Whether a frame is one the catalogue can hold: a classic CAN data frame with an 11-bit
+    id (not extended, remote, error or FD). The service's receive queue, :meth:`Receiver.
+    feed_message` and the bus-log reader all take only these."""
+    return not (
+        message.is_extended_id or message.is_remote_frame or message.is_error_frame or message.is_fd
+    )
+
+
 class Receiver:
     """Per-message validity over the catalogue's frames.
 
@@ -349,12 +359,7 @@ class Receiver:
         """:meth:`feed` for a ``can.Message`` (its ``timestamp`` is the receive time).
 
         Extended, remote, error and FD frames are dropped as ``unknown``."""
-        if (
-            message.is_extended_id
-            or message.is_remote_frame
-            or message.is_error_frame
-            or message.is_fd
-        ):
+        if not is_classic_data_frame(message):
             self._last_any_s = float(message.timestamp)
             self._totals[Reason.UNKNOWN] += 1
             return Reason.UNKNOWN

@@ -1,24 +1,29 @@
-"""The service's decision logic and the simulated car in one deterministic loop, faster than
-real time.
+"""The service's loop and the simulated car in one deterministic loop, faster than real time.
 
-No bus, no threads, no clock: every tick the ECU's frames are encoded by the codec, fed to the
-validity layer as bytes with their (simulated) receive time, the same
-:class:`~rpic_can.cruise.CruiseControl` the daemon runs decides, and its request goes back to
-the ECU as a decoded TORQUE_REQUEST frame. What the daemon adds on top — the bus, the fixed-rate
-loop, systemd — is tested separately; this is what makes the control behaviour testable in
-seconds and reproducible bit for bit.
+No bus, no threads, no clock: every tick the ECU's frames are encoded by the codec and handed,
+with their (simulated) receive time, to the same :class:`~rpic_can.loop.ControlLoop` the daemon
+runs — validity, decision, counters, forced faults, status frames — and the frames it sends go
+back to the ECU (which acts on the TORQUE_REQUEST). What the daemon adds on top — the bus, the
+clock and its deadlines, systemd — is tested separately; this is what makes the control
+behaviour testable in seconds and reproducible bit for bit.
+
+A drive can stall the loop (``stall_s``): the tick due at a time starts that much later, the
+ECU's frames of the stalled ticks queue up for it, and the loop skips the missed deadlines and
+forces LOOP_OVERRUN as it does on a busy machine. With ``journal`` the run is written as a tick
+journal that ``rpic-can replay --check`` reproduces exactly.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
-from rpic_can.codec import COUNTER_MODULUS, Codec
 from rpic_can.config import ServiceConfig
-from rpic_can.cruise import CruiseControl, TickResult, validity_config
+from rpic_can.cruise import TickResult
 from rpic_can.cruise_controller import CruiseController
-from rpic_can.validity import Receiver
+from rpic_can.journal import FinalEntry, Frame, JournalWriter
+from rpic_can.loop import ControlLoop, TickInput, TickOutput, journal_entry, journal_header
 from sim.ecu import DriverScript, SensorAttack, VehicleEcu
 
 __all__ = ["SimulatedTick", "simulate"]
@@ -26,11 +31,19 @@ __all__ = ["SimulatedTick", "simulate"]
 
 @dataclass(frozen=True)
 class SimulatedTick:
-    """One tick: the service's decision and the ground truth right after it."""
+    """One tick: the service's decision and the ground truth right after it.
+
+    Attributes:
+        result: the cruise decision (``output.result``).
+        true_speed_mps: the car's true speed after the tick's request took effect.
+        applied_nm: the torque the powertrain applies then.
+        output: everything the loop did on the tick (frames sent, forced faults, events).
+    """
 
     result: TickResult
     true_speed_mps: float
     applied_nm: float
+    output: TickOutput
 
 
 def simulate(
@@ -42,6 +55,8 @@ def simulate(
     seed: int = 0,
     silenced: Callable[[float], frozenset[str]] | None = None,
     controller: CruiseController | None = None,
+    stall_s: Callable[[float], float] | None = None,
+    journal: Path | None = None,
 ) -> list[SimulatedTick]:
     """Run ``duration_s`` simulated seconds at the configured tick rate.
 
@@ -50,31 +65,68 @@ def simulate(
             sensor, a dead ECU).
         controller: the speed controller behind the service's tick (default: the one the
             configuration names); the baselines are swapped in here, nothing else changes.
+        stall_s: time of a deadline (s) → how long (s, ≥ 0) the tick due then starts late.
+            Ticks whose deadlines pass during a stall are skipped, as in the daemon.
+        journal: write the run as a tick journal at this path (a tick per loop tick, the
+            final inactive request, a clean end), as the daemon would.
+
+    Returns:
+        One :class:`SimulatedTick` per tick the loop ran (a tick per deadline unless stalled).
     """
-    codec = Codec()
-    ecu = VehicleEcu(script, codec=codec, attacks=attacks, seed=seed)
-    receiver = Receiver(codec, validity_config(config))
-    cruise = CruiseControl(config, controller)
+    ecu = VehicleEcu(script, attacks=attacks, seed=seed)
+    clock = {"now_s": 0.0}
+
+    def to_ecu(arbitration_id: int, data: bytes) -> str | None:
+        ecu.on_frame(arbitration_id, data, clock["now_s"])
+        return None
+
+    loop = ControlLoop(config, to_ecu, controller=controller)
+    writer = _open_journal(journal, config)
     tick_s = config.loop.tick_s
-    request_id = codec.spec("TORQUE_REQUEST").frame_id
-    counter = 0
+    deadlines = round(duration_s / tick_s)
+    pending: list[Frame] = []
     out: list[SimulatedTick] = []
-    for k in range(round(duration_s / tick_s)):
-        now = k * tick_s
-        skip = silenced(now) if silenced is not None else frozenset()
-        for msg in ecu.frames_due(skip):
-            receiver.feed(msg.arbitration_id, bytes(msg.data), now)
-        result = cruise.tick(receiver.evaluate(now))
-        data = codec.encode(
-            "TORQUE_REQUEST",
-            {
-                "TORQUE_REQUEST": result.command.torque_nm,
-                "REQUEST_ACTIVE": int(result.command.active),
-            },
-            counter,
-        )
-        counter = (counter + 1) % COUNTER_MODULUS
-        ecu.on_frame(request_id, data, now)
+    e = 0  # the ECU's tick: it runs on every deadline, stalled loop or not
+    while loop.k < deadlines:
+        deadline = loop.k * tick_s
+        late = stall_s(deadline) if stall_s is not None else 0.0
+        if not late >= 0.0:
+            raise ValueError(f"stall_s({deadline:g}) must be >= 0 s, got {late!r}")
+        now = deadline + late
+        # The ECU's ticks up to the loop's start: their frames wait in the receive queue.
+        while True:
+            t = e * tick_s
+            skip = silenced(t) if silenced is not None else frozenset()
+            pending.extend((m.arbitration_id, bytes(m.data), t) for m in ecu.frames_due(skip))
+            if (e + 1) * tick_s > now:
+                break
+            ecu.advance(tick_s)
+            e += 1
+        clock["now_s"] = now
+        tick = TickInput(now, late, tuple(pending))
+        pending = []
+        output = loop.step(tick)
+        if writer is not None:
+            writer.tick(journal_entry(tick, output))
         ecu.advance(tick_s)
-        out.append(SimulatedTick(result, ecu.vehicle.speed_mps, ecu.vehicle.torque_nm))
+        e += 1
+        out.append(
+            SimulatedTick(output.result, ecu.vehicle.speed_mps, ecu.vehicle.torque_nm, output)
+        )
+    if writer is not None:
+        clock["now_s"] = loop.k * tick_s
+        writer.final(FinalEntry("stopped", clock["now_s"], loop.final()))
+        c = loop.counters
+        writer.close(reason="stopped", ticks=c.ticks, overruns=c.overruns)
+        if writer.failed:
+            raise OSError(f"journal {journal}: could not be written (see the log)")
     return out
+
+
+def _open_journal(path: Path | None, config: ServiceConfig) -> JournalWriter | None:
+    if path is None:
+        return None
+    writer = JournalWriter(Path(path), journal_header(config, 0.0), max_bytes=1 << 40)
+    if not writer.open():
+        raise OSError(f"journal {path}: cannot be opened for writing (see the log)")
+    return writer

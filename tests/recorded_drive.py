@@ -39,7 +39,7 @@ STALL_AT_S = 5.0  # engaged, FL attacked
 STALL_S = 0.2
 FAIL_SENDS_FROM_S = 7.2  # re-engaged after the overrun fault
 FAIL_SENDS = 22  # ticks in a row whose sends fail
-MAX_BYTES = 200 * 1024  # the drive writes ~300 kB: exactly one rotation
+MAX_BYTES = 320 * 1024  # the drive writes ~420 kB: exactly one rotation
 
 SCRIPT = DriverScript(
     initial_speed_mps=5.0,

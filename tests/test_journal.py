@@ -18,7 +18,7 @@ import can
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from recorded_drive import Drive, recorded_drive
+from recorded_drive import MAX_BYTES, Drive, recorded_drive
 
 from rpic_can.codec import Codec
 from rpic_can.config import ConfigError, load_config, parse_config
@@ -36,10 +36,11 @@ from rpic_can.journal import (
     read_journal,
     rotated_path,
 )
+from rpic_can.loop import journal_header
 from rpic_can.replay import header_config
-from rpic_can.safety import FaultCode
+from rpic_can.safety import FaultCode, GateState
 from rpic_can.sdnotify import Notifier
-from rpic_can.service import CruiseService, journal_header
+from rpic_can.service import CruiseService
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -59,10 +60,16 @@ def tick_entry(k: int, *, frames: int = 3) -> TickEntry:
     return TickEntry(
         k=k,
         now_s=100.0 + k * 0.01,
+        late_s=1e-4,
         lateness_s=1e-4,
         frames=tuple((0x0A0 + i, data, 100.0 + k * 0.01 - 0.005) for i in range(frames)),
         forced=(),
         torque=SentFrame(k % 16, {"TORQUE_REQUEST": 0.0, "REQUEST_ACTIVE": 0}, data, True),
+        status=None,
+        state=GateState.OFF,
+        fault=FaultCode.NONE,
+        trusted_mask=0,
+        overruns=0,
     )
 
 
@@ -119,6 +126,7 @@ def test_a_tick_record_reads_back_identical(
     entry = TickEntry(
         k=k,
         now_s=now,
+        late_s=late + 0.02,
         lateness_s=late,
         frames=tuple((0x0A0 + i, payload, s) for i, s in enumerate(stamps)),
         forced=(
@@ -127,6 +135,10 @@ def test_a_tick_record_reads_back_identical(
         ),
         torque=SentFrame(3, {"TORQUE_REQUEST": torque, "REQUEST_ACTIVE": 1}, payload, False),
         status=SentFrame(15, {"STATE": 2, "ALPHA": 0.6303}, payload, True),
+        state=GateState.FAULT,
+        fault=FaultCode.LOOP_OVERRUN,
+        trusted_mask=0b10110,
+        overruns=k,
     )
     path = tmp_path_factory.mktemp("rec") / "j.jsonl"
     path.write_bytes(encode_record(header()) + encode_record(entry))
@@ -140,7 +152,7 @@ def test_the_header_carries_the_config_and_reads_back(tmp_path: Path) -> None:
     path = tmp_path / "j.jsonl"
     path.write_bytes(encode_record(h))
     obj = lines(path)[0]
-    assert obj["type"] == "header" and obj["format"] == FORMAT and obj["version"] == 1
+    assert obj["type"] == "header" and obj["format"] == FORMAT and obj["version"] == 2
     assert obj["config"]["controller"]["max_condition"] == "Infinity"  # strict JSON
     journal = read_journal(path)
     assert header_config(journal.header) == config
@@ -207,7 +219,7 @@ def test_the_journal_says_what_the_bus_saw(drive: Drive) -> None:
 
 def test_the_drive_rotated_once_into_two_segments(drive: Drive) -> None:
     old, new = lines(drive.rotated), lines(drive.journal)
-    assert drive.rotated.stat().st_size <= 200 * 1024
+    assert drive.rotated.stat().st_size <= MAX_BYTES
     assert old[0]["segment"] == 0 and new[0]["segment"] == 1
     assert old[0]["run_id"] == new[0]["run_id"]
     first_new = next(r for r in new if r["type"] == "tick")
@@ -482,6 +494,11 @@ def retype(text: str, key: str, value: Any) -> str:
         ),
         (40, lambda s: retype(s, "k", 3), "k=3 does not follow"),
         (1, lambda s: retype(s, "version", 99), "line 1: version: this rpic_can reads"),
+        (1, lambda s: retype(s, "version", 1), "Replay it with the rpic_can that wrote it"),
+        (40, lambda s: retype(s, "late_s", "x"), "line 40 (k=38): late_s: expected a number"),
+        (40, lambda s: retype(s, "state", "cruising"), "state: unknown 'cruising'"),
+        (40, lambda s: retype(s, "fault", "gremlins"), "fault: unknown 'gremlins'"),
+        (40, lambda s: retype(s, "trusted_mask", -1), "trusted_mask and overruns are >= 0"),
         (1, lambda s: retype(s, "format", "csv"), "line 1: format: expected"),
         (1, lambda s: retype(s, "type", "tick"), "line 1: the first line must be a journal header"),
         (1, lambda s: "not json", "line 1: not a journal header"),

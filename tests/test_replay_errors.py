@@ -18,9 +18,11 @@ import pytest
 from rpic_can.cli import main
 from rpic_can.config import parse_config
 from rpic_can.journal import JournalError, SentFrame, TickEntry, encode_record, read_journal
+from rpic_can.loop import journal_header
 from rpic_can.replay import BusLogError, read_bus_log
+from rpic_can.safety import FaultCode, GateState
 from rpic_can.sdnotify import Notifier
-from rpic_can.service import CruiseService, journal_header
+from rpic_can.service import CruiseService
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,6 +52,13 @@ def journal(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+def idle_tick(k: int, torque: SentFrame) -> TickEntry:
+    """A tick of a daemon that received nothing, at 100 Hz from 100 s."""
+    return TickEntry(
+        k, 100.0 + k / 100, 0.0, 0.0, (), (), torque, None, GateState.OFF, FaultCode.NONE, 0, 0
+    )
+
+
 @pytest.fixture(scope="module")
 def long_journal(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """3000 idle ticks (their requests need not match): more CSV than a pipe holds."""
@@ -58,7 +67,7 @@ def long_journal(tmp_path_factory: pytest.TempPathFactory) -> Path:
     with path.open("wb") as fh:
         fh.write(encode_record(journal_header(parse_config({}), 100.0)))
         for k in range(3000):
-            fh.write(encode_record(TickEntry(k, 100.0 + k / 100, 0.0, (), (), idle)))
+            fh.write(encode_record(idle_tick(k, idle)))
     return path
 
 
@@ -325,8 +334,12 @@ def bad_inputs(d: Path, journal: Path) -> list[tuple[list[str | Path], str]]:
             "line 2: timestamp 1800000000.000000 is 100000000 s after",
         ),
         (
-            [write(d / "v2.jsonl", json.dumps({**header, "version": 2}) + "\n")],
-            "line 1: version: this rpic_can reads journal version 1, got 2",
+            [write(d / "v3.jsonl", json.dumps({**header, "version": 3}) + "\n")],
+            "line 1: version: this rpic_can reads journal version 2, got 3",
+        ),
+        (
+            [write(d / "v1.jsonl", json.dumps({**header, "version": 1}) + "\n")],
+            "line 1: version: a version-1 journal (written by rpic_can",
         ),
         ([journal, journal], "does not follow"),
         ([journal, write(d / "x.log", FRAMES[0] + "\n")], "give one bus log"),
