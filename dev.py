@@ -7,6 +7,9 @@
     python3 dev.py hil     only the vcan tests (tests/hil), in a VM if need be (docs/vcan-vm.md)
     python3 dev.py setup   only create/refresh .venv/
     python3 dev.py bench   run every benchmark script in benchmarks/
+    python3 dev.py update-refs
+                           regenerate the pinned reference journals in tests/refs/ (on
+                           purpose: the commit that does so says why the behaviour changed)
 
 The virtualenv lives at .venv/ in the repository root. It is (re)installed whenever
 pyproject.toml changes (a stamp file holds the hash of the file it was built from).
@@ -214,12 +217,24 @@ def bench(args: list[str]) -> int:
     return rc
 
 
+def update_refs(args: list[str]) -> int:
+    setup()
+    refs = ROOT / "tests" / "refs"
+    refs.mkdir(exist_ok=True)
+    for old in refs.glob("*.jsonl.gz"):
+        old.unlink()  # a drive that was dropped must not linger
+    rc = _run(PY, "-m", "sim.reference_drives", refs, *args)
+    if rc == 0:
+        print("tests/refs/ regenerated: commit them with a message saying why behaviour changed")
+    return rc
+
+
 def main() -> int:
     task, *rest = sys.argv[1:] or ["--help"]
     if task == "setup":
         setup()
         return 0
-    tasks = {"test": test, "hil": hil, "demo": demo, "bench": bench}
+    tasks = {"test": test, "hil": hil, "demo": demo, "bench": bench, "update-refs": update_refs}
     if task not in tasks:
         print(__doc__)
         return 0 if task in ("-h", "--help") else 2
