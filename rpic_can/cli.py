@@ -169,6 +169,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                 out_dir=args.out,
                 record=not args.no_rrd,
                 figure=not args.no_png,
+                journal=args.journal,
             )
         except DemoOptionError as error:
             print(f"rpic-can demo: {error}", file=sys.stderr)
@@ -199,7 +200,7 @@ def _is_journal(path: Path) -> bool:
     from rpic_can.journal import looks_like_journal
 
     name = path.name.removesuffix(".1")
-    return looks_like_journal(path) or name.endswith((".jsonl", ".json"))
+    return looks_like_journal(path) or name.endswith((".jsonl", ".json", ".jsonl.gz"))
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
@@ -596,6 +597,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=Path("out/demo"),
         metavar="FOLDER",
         help="output folder, created if missing (default: %(default)s)",
+    )
+    demo.add_argument(
+        "--journal",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="also write the drive's tick journal to PATH, which `rpic-can replay PATH "
+        "--check` reproduces exactly (default: none)",
     )
     demo.add_argument("--no-rrd", action="store_true", help="do not record telemetry")
     demo.add_argument("--no-png", action="store_true", help="do not draw the figure")

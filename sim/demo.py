@@ -209,6 +209,8 @@ class DemoOptions:
     seed: int = 0
     record: bool = True
     figure: bool = True
+    journal: Path | None = None
+    """Write the drive's tick journal here (``rpic-can replay --check`` reproduces it)."""
 
     @property
     def rrd_path(self) -> Path | None:
@@ -258,10 +260,12 @@ def demo_options(
     out_dir: Path = DEFAULT_OUT,
     record: bool = True,
     figure: bool = True,
+    journal: Path | None = None,
 ) -> DemoOptions:
     """Check the options of a run and prepare its output folder (created if missing, probed
     for writing) — all before anything is driven. ``attacks``: ``--attack`` texts (see
-    :func:`parse_attack`) or attacks. Raises :class:`DemoOptionError`."""
+    :func:`parse_attack`) or attacks; ``journal``: a tick journal to write (its folder must
+    exist). Raises :class:`DemoOptionError`."""
     duration = float(duration_s)
     if not (math.isfinite(duration) and duration > 0.0):
         raise DemoOptionError(
@@ -280,7 +284,15 @@ def demo_options(
             )
     if record and not rerun_available():
         raise DemoOptionError(f"--no-rrd or install it: {RERUN_MISSING}")
-    options = DemoOptions(duration, Path(out_dir), parsed, seed, record, figure)
+    if journal is not None:
+        journal = Path(journal)
+        if journal.exists() and not journal.is_file():
+            raise DemoOptionError(f"--journal: {journal} exists and is not a file")
+        if not journal.parent.is_dir():
+            raise DemoOptionError(f"--journal: the folder {journal.parent} does not exist")
+        if not os.access(journal.parent, os.W_OK):
+            raise DemoOptionError(f"--journal: cannot write in the folder {journal.parent}")
+    options = DemoOptions(duration, Path(out_dir), parsed, seed, record, figure, journal)
     targets = [p for p in (options.rrd_path, options.png_path) if p is not None]
     _prepare_output(options.out_dir, targets)
     return options
@@ -416,8 +428,9 @@ class Demo:
         channel = f"rpic-demo-{os.getpid()}-{threading.get_ident()}-{id(self)}"
         rrd = o.rrd_path
         sink = TelemetrySinkConfig(save_path=rrd, file_footer=o.rrd_footer)
+        journal = {} if o.journal is None else {"journal": {"path": str(o.journal)}}
         config = ServiceConfig.model_validate(
-            {"bus": {"interface": "virtual", "channel": channel}}
+            {"bus": {"interface": "virtual", "channel": channel}, **journal}
         ).model_copy(update={"telemetry": sink})
         recorder = DemoRecorder(
             config.loop.tick_s,

@@ -516,3 +516,38 @@ def test_without_rerun_the_demo_says_how_to_install_it_or_to_pass_no_rrd(
     with pytest.raises(demo_module.DemoOptionError, match=r"--no-rrd or install it: .*pip install"):
         demo_module.demo_options(5.0, out_dir=tmp_path)
     assert demo_module.demo_options(5.0, out_dir=tmp_path, record=False).rrd_path is None
+
+
+def test_the_demo_journal_replays_exactly(tmp_path: Path) -> None:
+    """``rpic-can demo --journal PATH`` writes what ``rpic-can replay PATH --check`` reproduces,
+    tick for tick (the demo runs the daemon's own loop on a virtual bus)."""
+    journal = tmp_path / "demo.jsonl"
+    cli = [sys.executable, "-m", "rpic_can.cli"]
+    options = ["--duration", "2", "--out", str(tmp_path), "--no-rrd", "--no-png"]
+    demo = subprocess.run(
+        [*cli, "demo", *options, "--attack", "FL:bias:3@0.5", "--journal", str(journal)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+        check=False,
+    )
+    assert demo.returncode == 0, demo.stderr
+    replay = subprocess.run(
+        [*cli, "replay", str(journal), "--check", "--out", str(tmp_path / "replayed.csv")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+        check=False,
+    )
+    assert replay.returncode == 0, replay.stdout[-2000:] + replay.stderr
+    rows = [r for r in (tmp_path / "replayed.csv").read_text().splitlines() if r[:1] != "#"]
+    assert len(rows) > 50  # the column names, then a tick per row: the drive really ran
+
+
+def test_a_journal_path_that_is_a_folder_is_refused_before_driving(tmp_path: Path) -> None:
+    with pytest.raises(DemoOptionError, match="--journal: .* exists and is not a file"):
+        demo_options(2.0, out_dir=tmp_path, record=False, journal=tmp_path)
+    with pytest.raises(DemoOptionError, match="--journal: the folder .* does not exist"):
+        demo_options(2.0, out_dir=tmp_path, record=False, journal=tmp_path / "no" / "j.jsonl")
