@@ -1,17 +1,17 @@
-"""HIL restart: the daemon under a model of systemd's supervision (tools/supervise.py, driven
-by service/rpic-can.service) is SIGKILLed mid-drive and comes back."""
+"""HIL restart: the daemon under the real systemd (service/rpic-can.service in a systemd
+sandbox, tests/systemd_sandbox.py) is SIGKILLed mid-drive on the vcan bus and comes back."""
 
 from __future__ import annotations
 
-import json
 import os
+import shutil
 import signal
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from systemd_sandbox import Sandbox, interpreter_paths, problem, render_unit, systemd_sandbox
 
 from hil.harness import (
     ROOT,
@@ -19,7 +19,6 @@ from hil.harness import (
     START_TIMEOUT_S,
     STEADY_SCRIPT,
     TICK_S,
-    Process,
     budget,
     hil_config,
     kill_leftovers,
@@ -30,96 +29,104 @@ from rpic_can.codec import Codec
 
 KILL_DAEMON_AT_S = 16.0
 UNIT = ROOT / "service" / "rpic-can.service"
+SERVICE = "rpic-can.service"
 
 
-def read_events(path: Path) -> list[dict[str, object]]:
-    """The supervisor's events so far (a last line still being written is left for later)."""
-    if not path.exists():
-        return []
-    complete = path.read_text().rpartition("\n")[0]
-    return [json.loads(line) for line in complete.splitlines() if line.strip()]
-
-
-def wait_for_event(path: Path, name: str, count: int, timeout_s: float) -> list[dict[str, object]]:
+def wait_for(box: Sandbox, what: str, check: Callable[[], bool], timeout_s: float) -> float:
+    """``box.wait_for`` within the test's budget: a starved VM fails saying so."""
     start = time.monotonic()
-    deadline = start + budget().timeout_s(timeout_s)
-    while time.monotonic() < deadline:
-        events = [e for e in read_events(path) if e["event"] == name]
-        if len(events) >= count:
-            budget().note(f"supervisor {name} #{count}", time.monotonic() - start)
-            return events
-        time.sleep(0.2)
-    if budget().spent():
-        budget().starved(f"the supervisor's {name!r} event #{count}", time.monotonic() - start)
-    pytest.fail(f"supervisor: no {count} {name!r} events within {timeout_s} s: {read_events(path)}")
+    limit = budget().timeout_s(timeout_s)
+    try:
+        took = box.wait_for(what, check, limit, poll_s=0.2)
+    except AssertionError:
+        if budget().spent():
+            budget().starved(what, time.monotonic() - start)
+        raise
+    budget().note(what, took)
+    return took
+
+
+def main_start_s(box: Sandbox) -> float:
+    """When systemd started the unit's current main process (monotonic s: the same clock)."""
+    return (
+        int(box.show(SERVICE, "ExecMainStartTimestampMonotonic")["ExecMainStartTimestampMonotonic"])
+        / 1e6
+    )
 
 
 @pytest.mark.vcan
-def test_sigkilled_daemon_is_restarted_by_a_model_of_systemd_restart(
+def test_sigkilled_daemon_is_restarted_by_systemd(
     tmp_path: Path, channel: str, candump_recorder: Callable[[], object]
 ) -> None:
     """SIGKILL mid-drive (no inactive request can be sent): the powertrain drops the stale
-    request by its own timeout, the supervisor restarts the service after the unit's RestartSec
+    request by its own timeout, systemd restarts the service after the unit's RestartSec
     (Restart=on-failure), and the new process is back on the bus at its rate, disengaged."""
-    config = tmp_path / "hil.toml"
+    assert problem() is None, f"no systemd sandbox in the VM: {problem()}"
+    # Readable by the unit's user (pytest's tmp folders are 0700); the guest's /var/tmp is a
+    # tmpfs of its own.
+    directory = Path(f"/var/tmp/rpic-systemd-hil-{os.getpid()}")
+    (directory / "results").mkdir(parents=True, exist_ok=True)
+    config = directory / "hil.toml"
     config.write_text(hil_config(channel))
-    events = tmp_path / "supervisor.jsonl"
-    recorder = candump_recorder()
+    config.chmod(0o644)
     # The unit as installed, with two settings scaled for the emulated VM (Python starts ~40x
     # slower there): start-up within 600 s instead of 60, a 5 s watchdog instead of 1 s.
-    supervisor = Process(
-        [
-            sys.executable,
-            str(ROOT / "tools" / "supervise.py"),
-            "--unit",
-            str(UNIT),
-            "--set",
-            f"TimeoutStartSec={START_TIMEOUT_S:g}",
-            "--set",
-            "WatchdogSec=5s",
-            "--events",
-            str(events),
-            "--",
-            str(RPIC_CAN),
-            "run",
-            "--config",
-            str(config),
-        ],
-        tmp_path / "supervisor.log",
+    unit = render_unit(
+        UNIT.read_text(),
+        exec_start=f"{RPIC_CAN} run --config {config}",
+        visible=[ROOT, *interpreter_paths(), directory],
+        log=directory / "daemon.log",
+        results=directory / "results" / "rpic-can.results",
+        settings={"TimeoutStartSec": f"{START_TIMEOUT_S:g}", "WatchdogSec": "5s"},
     )
-    vehicle: Process | None = None
+    recorder = candump_recorder()
+    vehicle = None
     try:
-        wait_for_event(events, "ready", 1, START_TIMEOUT_S)
-        # Driven for as long as the test needs it: stopped with SIGTERM below.
-        vehicle, truth_csv = start_vehicle(tmp_path, channel, STEADY_SCRIPT, START_TIMEOUT_S)
-        t0 = time.monotonic()
-        time.sleep(KILL_DAEMON_AT_S)
-        first = wait_for_event(events, "started", 1, 1.0)[0]
-        os.kill(int(str(first["pid"])), signal.SIGKILL)
-        killed_at = time.monotonic()
-        ready = wait_for_event(events, "ready", 2, START_TIMEOUT_S)
-        time.sleep(5.0)  # the restarted service on the bus for a while
-        stopped_at = time.monotonic()
-        assert supervisor.stop(signal.SIGTERM) == 0, "".join(supervisor.lines)
+        with systemd_sandbox(directory, {SERVICE: unit}, keep=(ROOT, *interpreter_paths())) as box:
+            started = time.monotonic()
+            done = box.systemctl("start", SERVICE, timeout_s=budget().timeout_s(START_TIMEOUT_S))
+            assert done.returncode == 0, done.stderr + (directory / "daemon.log").read_text()
+            budget().note("daemon ready (systemctl start)", time.monotonic() - started)
+            # Driven for as long as the test needs it: stopped with SIGTERM below.
+            vehicle, truth_csv = start_vehicle(tmp_path, channel, STEADY_SCRIPT, START_TIMEOUT_S)
+            t0 = time.monotonic()
+            time.sleep(KILL_DAEMON_AT_S)
+            first_start = main_start_s(box)
+            # The kill happens between these two times (systemctl is slow in the VM: seconds).
+            kill_sent = time.monotonic()
+            assert box.systemctl("kill", "--signal=SIGKILL", SERVICE).returncode == 0
+            killed_at = time.monotonic()
+            wait_for(
+                box,
+                "the restarted daemon's READY=1",
+                lambda: (
+                    box.show(SERVICE, "NRestarts", "SubState")
+                    == {"NRestarts": "1", "SubState": "running"}
+                ),
+                START_TIMEOUT_S,
+            )
+            second_start = main_start_s(box)
+            time.sleep(5.0)  # the restarted service on the bus for a while
+            stopped_at = time.monotonic()
+            assert box.systemctl("stop", SERVICE).returncode == 0
+            results = box.results(SERVICE)
+            log = (directory / "daemon.log").read_text()
         vehicle.stop(signal.SIGTERM)
     finally:
-        kill_leftovers(supervisor, vehicle)
+        kill_leftovers(vehicle)
+        shutil.copytree(directory, tmp_path / "systemd", dirs_exist_ok=True)
+        shutil.rmtree(directory, ignore_errors=True)
     frames = recorder.stop()  # type: ignore[attr-defined]
-    log = "".join(supervisor.lines)
-    all_events = read_events(events)
-    why = f"supervisor and daemon output:\n{log}\nevents: {all_events}"
+    why = f"daemon output:\n{log}\nruns: {results}"
 
-    # The supervisor saw the kill for what it is and restarted after RestartSec (0.2 s).
-    exited = [e for e in all_events if e["event"] == "exited"]
-    assert exited[0]["signal"] == "SIGKILL" and exited[0]["result"] == "signal", why
-    restarting = [e for e in all_events if e["event"] == "restarting"]
-    assert restarting and restarting[0]["delay_s"] == pytest.approx(0.2), why
-    started = [e for e in all_events if e["event"] == "started"]
-    assert len(started) == 2, why
-    latency = float(str(started[1]["t_s"])) - float(str(exited[0]["t_s"]))
-    assert 0.2 <= latency < 0.2 + 2.0, f"restart {latency:.3f} s after the exit\n{why}"
-    assert float(str(exited[0]["t_s"])) - killed_at < 2.0, why
-    assert float(str(ready[1]["t_s"])) < stopped_at
+    # systemd saw the kill for what it is and restarted after RestartSec (0.2 s).
+    assert results == ["signal killed KILL", "success exited 0"], why
+    assert first_start < kill_sent < second_start < stopped_at, why
+    earliest, latest = second_start - killed_at, second_start - kill_sent
+    assert latest >= 0.2 and earliest < 0.2 + 2.0, (
+        f"restart {earliest:.3f}..{latest:.3f} s after the kill\n{why}"
+    )
+    latency = latest
 
     codec = Codec()
     torque_id = codec.spec("TORQUE_REQUEST").frame_id
@@ -130,7 +137,7 @@ def test_sigkilled_daemon_is_restarted_by_a_model_of_systemd_restart(
         for f in frames
         if f.arbitration_id == torque_id
     ]
-    before = [(t, d) for t, d in torque if t0 + 12.0 <= t < killed_at - 0.5]
+    before = [(t, d) for t, d in torque if t0 + 12.0 <= t < kill_sent - 0.5]
     assert before and all(d.signals["REQUEST_ACTIVE"] for _, d in before), why
     # Killed: no inactive request could be sent; the bus is silent until the new process runs.
     last_old = max(t for t, _ in torque if t < killed_at + 0.5)
@@ -151,4 +158,7 @@ def test_sigkilled_daemon_is_restarted_by_a_model_of_systemd_restart(
     truth = read_truth(truth_csv)
     dropped = [r for r in truth if killed_at + 1.0 <= r["monotonic_s"] <= after[0][0]]
     assert dropped and all(r["request_applied"] == 0.0 for r in dropped), why
-    print(f"restart: supervisor latency {latency:.3f} s, bus gap {restart_gap:.1f} s")
+    print(
+        f"restart: systemd started the new process at most {latency:.3f} s after the kill, bus gap "
+        f"{restart_gap:.1f} s"
+    )
