@@ -26,7 +26,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from rpic_can.config import ServiceConfig, TelemetrySinkConfig
+from rpic_can.config import ServiceConfig, TelemetryConfig
 from rpic_can.safety import GateState
 from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService
@@ -99,7 +99,7 @@ def run_service(
     channel = f"bench-{os.getpid()}-{int(stages)}"
     config = ServiceConfig.model_validate(
         {"bus": {"interface": "virtual", "channel": channel}}
-    ).model_copy(update={"telemetry": TelemetrySinkConfig(save_path=telemetry)})
+    ).model_copy(update={"telemetry": TelemetryConfig(save_path=telemetry)})
     ecu_bus = can.Bus(interface="virtual", channel=channel)
     service_bus = can.Bus(interface="virtual", channel=channel)
     engaged = [0]

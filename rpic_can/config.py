@@ -18,8 +18,6 @@ from typing import Any, Literal
 
 import can
 from pydantic import (
-    BaseModel,
-    ConfigDict,
     Field,
     ValidationError,
     field_validator,
@@ -28,8 +26,9 @@ from pydantic import (
 
 from rpic_can.codec import Codec
 from rpic_can.fusion import max_corrupted as fusion_max_corrupted
-from rpic_can.telemetry import ENTITY_GROUPS, check_connect_url
-from rpic_can.validity import SPEED_SENSORS
+from rpic_can.section import Section
+from rpic_can.telemetry_config import TelemetryConfig
+from rpic_can.validity import SPEED_SENSORS, ValidityConfig
 
 __all__ = [
     "BusConfig",
@@ -43,8 +42,8 @@ __all__ = [
     "SafetyConfig",
     "SensorConfig",
     "ServiceConfig",
-    "TelemetrySinkConfig",
-    "ValidityThresholds",
+    "TelemetryConfig",
+    "ValidityConfig",
     "load_config",
     "parse_config",
 ]
@@ -60,9 +59,7 @@ class ConfigError(ValueError):
         super().__init__(f"invalid configuration {source}:\n{lines}")
 
 
-class _Section(BaseModel):
-    # strict: a TOML string or boolean is never coerced into a number (or back); no inf/NaN.
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+_Section = Section  # strict: no coercion, no inf/NaN, no unknown keys (rpic_can.section)
 
 
 @lru_cache(maxsize=1)
@@ -316,70 +313,6 @@ class SafetyConfig(_Section):
         return self
 
 
-class ValidityThresholds(_Section):
-    stale_periods: float = Field(10.0, gt=0, description="cycle times before a message is stale")
-    invalid_after: int = Field(3, ge=1, description="bad frames in a row that invalidate")
-    valid_after: int = Field(3, ge=1, description="good frames in a row that revalidate")
-    bus_silence_s: float = Field(0.1, gt=0, description="no frame at all for this long: silent bus")
-    min_gnss_fix: int = Field(1, ge=1, le=5)
-
-
-class TelemetrySinkConfig(_Section):
-    """rerun sinks (see docs/telemetry.md); several may be on at once."""
-
-    save_path: Path | None = Field(None, strict=False, description="record to this .rrd file")
-    spawn: bool = Field(False, description="spawn a local viewer")
-    connect_url: str | None = Field(None, description="gRPC URL of a running viewer")
-    serve_web: bool = Field(False, description="serve a web viewer")
-    web_port: int = Field(9090, gt=0, lt=65536)
-    grpc_port: int = Field(9876, gt=0, lt=65536, description="gRPC port served for serve_web")
-    decimate: int = Field(1, ge=1, le=1000, description="log every n-th tick")
-    entity_decimate: dict[str, int] = Field(
-        default_factory=dict, description="extra decimation per entity group"
-    )
-    file_footer: bool = Field(
-        False, description="write the .rrd manifest (costs memory that grows with the drive)"
-    )
-    save_max_bytes: int = Field(
-        256 * 1024 * 1024,
-        ge=1024 * 1024,
-        description="size at which the .rrd file moves to PATH.1 and a new one starts, bytes",
-    )
-    save_files_kept: int = Field(
-        2, ge=1, le=100, description=".rrd files kept, the current one included"
-    )
-
-    @field_validator("connect_url")
-    @classmethod
-    def _rerun_url(cls, value: str | None) -> str | None:
-        if value is None:
-            return None
-        try:
-            return check_connect_url(value)
-        except ValueError as error:
-            raise ValueError(str(error).removeprefix("connect_url: ")) from None
-
-    @model_validator(mode="after")
-    def _distinct_ports(self) -> TelemetrySinkConfig:
-        if self.serve_web and self.web_port == self.grpc_port:
-            raise ValueError(
-                f"web_port: the web viewer and the gRPC server need two ports, both are "
-                f"{self.web_port}"
-            )
-        return self
-
-    @field_validator("entity_decimate")
-    @classmethod
-    def _known_groups(cls, value: dict[str, int]) -> dict[str, int]:
-        unknown = sorted(set(value) - set(ENTITY_GROUPS))
-        if unknown:
-            raise ValueError(f"unknown entity groups {unknown}; known: {sorted(ENTITY_GROUPS)}")
-        bad = {k: n for k, n in value.items() if n < 1}
-        if bad:
-            raise ValueError(f"decimation must be >= 1, got {bad}")
-        return value
-
-
 class JournalConfig(_Section):
     """The tick journal for ``rpic-can replay`` (docs/replay.md); off unless ``path`` is set."""
 
@@ -416,8 +349,8 @@ class ServiceConfig(_Section):
     controller: ControllerConfig = ControllerConfig()
     reference: ReferenceConfig = ReferenceConfig()
     safety: SafetyConfig = SafetyConfig()
-    validity: ValidityThresholds = ValidityThresholds()
-    telemetry: TelemetrySinkConfig = TelemetrySinkConfig()
+    validity: ValidityConfig = ValidityConfig()
+    telemetry: TelemetryConfig = TelemetryConfig()
     journal: JournalConfig = JournalConfig()
 
     @property

@@ -135,15 +135,8 @@ def status_signals(result: TickResult, overruns: int) -> dict[str, float | int]:
 
 
 def validity_config(config: ServiceConfig) -> ValidityConfig:
-    """The receive-validity thresholds from the service configuration."""
-    v = config.validity
-    return ValidityConfig(
-        stale_periods=v.stale_periods,
-        invalid_after=v.invalid_after,
-        valid_after=v.valid_after,
-        bus_silence_s=v.bus_silence_s,
-        min_gnss_fix=v.min_gnss_fix,
-    )
+    """The receive-validity thresholds of the configuration (its validated section, as is)."""
+    return config.validity
 
 
 def gate_config(config: ServiceConfig) -> GateConfig:

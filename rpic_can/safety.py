@@ -161,7 +161,12 @@ def _require_finite(name: str, value: float) -> None:
 
 @dataclass(frozen=True)
 class GateConfig:
-    """Limits of the command gate.
+    """Limits of the command gate, per tick.
+
+    Built from a validated configuration by :func:`rpic_can.cruise.gate_config`; it checks
+    nothing itself: the rules (limits finite, ordered and on the DBC's grid, a rate limit of at
+    least one step per tick, at least one valid sensor) live once, in
+    :class:`rpic_can.config.SafetyConfig` and :class:`rpic_can.config.ServiceConfig`.
 
     Attributes:
         torque_min_nm: lowest torque request, N·m (< ``torque_max_nm``).
@@ -179,35 +184,6 @@ class GateConfig:
     min_valid_speed_sensors: int = 3
     resolution_nm: float | None = 0.5
     history: int = 256
-
-    def __post_init__(self) -> None:
-        _require_finite("torque_min_nm", self.torque_min_nm)
-        _require_finite("torque_max_nm", self.torque_max_nm)
-        _require_finite("rate_limit_nm", self.rate_limit_nm)
-        if self.torque_min_nm >= self.torque_max_nm:
-            raise ValueError(
-                f"torque_min_nm: {self.torque_min_nm} must be below torque_max_nm "
-                f"{self.torque_max_nm}"
-            )
-        if self.rate_limit_nm <= 0:
-            raise ValueError(f"rate_limit_nm: must be > 0, got {self.rate_limit_nm}")
-        for name in ("min_valid_speed_sensors", "history"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name}: must be an int ≥ 1, got {value!r}")
-        if self.resolution_nm is not None:
-            _require_finite("resolution_nm", self.resolution_nm)
-            step = self.resolution_nm
-            if step <= 0:
-                raise ValueError(f"resolution_nm: must be > 0 or None, got {step}")
-            for name in ("torque_min_nm", "torque_max_nm"):
-                steps = getattr(self, name) / step
-                if abs(steps - round(steps)) > 1e-9:
-                    raise ValueError(f"{name}: {getattr(self, name)} is not a multiple of {step}")
-            if self.rate_limit_nm < step:
-                raise ValueError(
-                    f"rate_limit_nm: {self.rate_limit_nm} is below one resolution step {step}"
-                )
 
 
 class CommandGate:

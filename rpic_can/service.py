@@ -52,7 +52,6 @@ from rpic_can.safety import FaultCode, GateState, TorqueCommand
 from rpic_can.sdnotify import Notifier, watchdog_interval_s
 from rpic_can.telemetry import (
     Telemetry,
-    TelemetryConfig,
     TickRecord,
     file_path_problem,
     sink_problems,
@@ -66,7 +65,6 @@ __all__ = [
     "open_bus",
     "preflight",
     "receive_filters",
-    "telemetry_config",
 ]
 
 log = logging.getLogger("rpic_can.service")
@@ -191,23 +189,6 @@ def open_bus(config: ServiceConfig) -> can.BusABC:
         ) from error
 
 
-def telemetry_config(config: ServiceConfig) -> TelemetryConfig:
-    t = config.telemetry
-    return TelemetryConfig(
-        save_path=t.save_path,
-        spawn=t.spawn,
-        connect_url=t.connect_url,
-        serve_web=t.serve_web,
-        web_port=t.web_port,
-        grpc_port=t.grpc_port,
-        decimate=t.decimate,
-        entity_decimate=dict(t.entity_decimate),
-        file_footer=t.file_footer,
-        save_max_bytes=t.save_max_bytes,
-        save_files_kept=t.save_files_kept,
-    )
-
-
 def preflight(config: ServiceConfig) -> list[str]:
     """Every start-up check of ``rpic-can run`` that needs no bus, made the way ``run`` makes
     them: the codec and the packaged DBC, the receive rules, the whole numeric path built from
@@ -227,7 +208,7 @@ def preflight(config: ServiceConfig) -> list[str]:
         codec.encode("TORQUE_REQUEST", request_signals(TorqueCommand(True, torque)), 0)
     warnings = [
         f"telemetry {sink}: {why}; run goes on without it"
-        for sink, why in sink_problems(telemetry_config(config)).items()
+        for sink, why in sink_problems(config.telemetry).items()
     ]
     if config.journal.path is not None:
         why = file_path_problem(config.journal.path)
@@ -240,7 +221,7 @@ def make_telemetry(config: ServiceConfig, sensor_names: tuple[str, ...]) -> Tele
     """The service's telemetry from the configuration, tolerant: a sink that cannot be opened
     (port in use, folder not writable, rerun-sdk missing) is logged and left out."""
     return Telemetry(
-        telemetry_config(config),
+        config.telemetry,
         sensor_names,
         u_limits=(config.safety.torque_min_nm, config.safety.torque_max_nm),
         eta=config.design.eta_mps2,

@@ -55,12 +55,13 @@ import threading
 import time
 import uuid
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any, Final
-from urllib.parse import urlsplit
+
+from rpic_can.telemetry_config import ENTITY_GROUPS, TelemetryConfig, check_connect_url, host_port
 
 if TYPE_CHECKING:  # pragma: no cover - typing only; rerun is imported lazily
     import numpy as np
@@ -83,18 +84,6 @@ _LOG = logging.getLogger(__name__)
 
 APPLICATION_ID: Final = "rpic_can"
 
-#: Entity groups that :attr:`TelemetryConfig.entity_decimate` may name, and what they cover.
-ENTITY_GROUPS: Final[Mapping[str, str]] = {
-    "speed": "speed/raw/*, speed/estimate, speed/truth, speed/setpoint",
-    "tracking": "tracking/*",
-    "selection": "selection/<sensor>",
-    "alpha": "alpha/used, alpha/bound",
-    "torque": "torque/requested, torque/applied, torque/limits",
-    "service": "service/state, service/fault",
-    "timing": "timing/*",
-}
-
-_URL_SCHEMES: Final = ("rerun://", "rerun+http://", "rerun+https://")
 
 RERUN_MISSING: Final = (
     "rerun-sdk is not installed, and telemetry needs it: pip install 'rpic_can[telemetry]' "
@@ -152,120 +141,6 @@ class TickRecord:
     overruns: int | None = None
 
 
-def _check_port(name: str, value: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 65535:
-        raise ValueError(f"{name}: must be a TCP port in [1, 65535], got {value!r}")
-
-
-def _check_count(name: str, value: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name}: must be an integer ≥ 1, got {value!r}")
-
-
-@dataclass(frozen=True)
-class TelemetryConfig:
-    """Where telemetry goes and how much of it.
-
-    Attributes:
-        save_path: write an ``.rrd`` file there (overwritten).
-        spawn: spawn a local viewer (the ``rerun`` executable) on ``spawn_port`` and stream to it.
-        connect_url: gRPC URL of a running viewer, e.g. ``"rerun+http://127.0.0.1:9876/proxy"``.
-        serve_web: host a gRPC server on ``grpc_port`` and a web viewer on ``web_port``.
-        web_port: HTTP port of the served web viewer.
-        decimate: log every n-th tick (``tick % decimate == 0``).
-        queue_size: bounded hand-off queue, in records; the oldest is dropped when full.
-        entity_decimate: extra per-group decimation, group name → n (see :data:`ENTITY_GROUPS`);
-            a group is logged on ticks with ``tick % n == 0`` (on top of ``decimate``).
-        flush_period_s: how often the background thread drains the queue and sends (s).
-        spawn_port: gRPC port of the spawned viewer.
-        grpc_port: gRPC port of the server hosted for ``serve_web``.
-        server_memory_limit: memory the hosted gRPC server (``serve_web``) keeps for late
-            viewers, e.g. ``"64MiB"``; the oldest data is dropped beyond it.
-        file_footer: write the ``.rrd`` footer (chunk manifest). rerun keeps per-chunk metadata
-            for it in memory for the whole run (measured ≈ 0.13 MB/s at 100 Hz), so it is off by
-            default; ``rerun rrd optimize`` adds it afterwards. The file reads fine without it.
-        close_timeout_s: how long :meth:`Telemetry.close` waits for each stream to take the
-            data (s).
-        probe_period_s: how often a viewer's TCP port is probed to connect or drop it (s).
-        probe_timeout_s: timeout of one probe (s).
-        viewer_memory_limit: memory limit passed to a spawned viewer, e.g. ``"25%"``, ``"2GB"``.
-        save_max_bytes: when the ``.rrd`` file reaches this size (bytes; checked every
-            ``flush_period_s``) it moves to ``PATH.1`` (older ones to ``PATH.2`` …) and a new
-            file starts, which holds the static data (blueprint, limits) again.
-        save_files_kept: files kept, the current one included; older ones are deleted. The
-            disk used is at most about ``save_max_bytes · save_files_kept``.
-    """
-
-    save_path: Path | None = None
-    spawn: bool = False
-    connect_url: str | None = None
-    serve_web: bool = False
-    web_port: int = 9090
-    decimate: int = 1
-    queue_size: int = 4096
-    entity_decimate: Mapping[str, int] = field(default_factory=dict)
-    flush_period_s: float = 0.2
-    spawn_port: int = 9876
-    grpc_port: int = 9876
-    server_memory_limit: str = "64MiB"
-    file_footer: bool = False
-    close_timeout_s: float = 5.0
-    probe_period_s: float = 1.0
-    probe_timeout_s: float = 0.2
-    viewer_memory_limit: str = "25%"
-    save_max_bytes: int = 256 * 1024 * 1024
-    save_files_kept: int = 2
-
-    def __post_init__(self) -> None:
-        if self.save_path is not None:  # accept a str path too
-            object.__setattr__(self, "save_path", Path(self.save_path))
-        if self.connect_url is not None:
-            check_connect_url(self.connect_url)
-        _check_port("web_port", self.web_port)
-        _check_port("spawn_port", self.spawn_port)
-        _check_port("grpc_port", self.grpc_port)
-        if self.spawn and self.serve_web and self.spawn_port == self.grpc_port:
-            raise ValueError(
-                f"grpc_port: the served gRPC port must differ from spawn_port when both spawn "
-                f"and serve_web are on, both are {self.grpc_port}"
-            )
-        _check_count("decimate", self.decimate)
-        _check_count("save_max_bytes", self.save_max_bytes)
-        _check_count("save_files_kept", self.save_files_kept)
-        _check_count("queue_size", self.queue_size)
-        for group, n in self.entity_decimate.items():
-            if group not in ENTITY_GROUPS:
-                raise ValueError(
-                    f"entity_decimate: unknown entity group {group!r}; "
-                    f"known groups: {', '.join(ENTITY_GROUPS)}"
-                )
-            _check_count(f"entity_decimate[{group!r}]", n)
-        for name, value in (
-            ("flush_period_s", self.flush_period_s),
-            ("close_timeout_s", self.close_timeout_s),
-            ("probe_period_s", self.probe_period_s),
-            ("probe_timeout_s", self.probe_timeout_s),
-        ):
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}: must be a finite number of seconds > 0, got {value!r}")
-        for name, size in (
-            ("server_memory_limit", self.server_memory_limit),
-            ("viewer_memory_limit", self.viewer_memory_limit),
-        ):
-            if not isinstance(size, str) or not size.strip():
-                raise ValueError(f"{name}: expected a size such as '64MiB' or '5%', got {size!r}")
-
-    @property
-    def enabled(self) -> bool:
-        """True when at least one sink is configured."""
-        return (
-            self.save_path is not None
-            or self.spawn
-            or self.connect_url is not None
-            or self.serve_web
-        )
-
-
 @dataclass(frozen=True, slots=True)
 class _Event:
     tick: int
@@ -288,31 +163,6 @@ class _Remote:
     stream: Any = None
     next_probe_s: float = 0.0
     connects: int = 0
-
-
-def check_connect_url(url: object) -> str:
-    """``url`` if it is a rerun gRPC URL (``rerun+http://host:port/proxy``), else ValueError
-    saying what is wrong with it (prefixed ``connect_url:``)."""
-    if not isinstance(url, str) or not url.startswith(_URL_SCHEMES):
-        raise ValueError(
-            f"connect_url: scheme must be one of {', '.join(_URL_SCHEMES)}, got {url!r}"
-        )
-    if not url.rstrip("/").endswith("/proxy"):
-        raise ValueError(f"connect_url: path must be /proxy (rerun's gRPC), got {url!r}")
-    _host_port(url)
-    return url
-
-
-def _host_port(url: str) -> tuple[str, int]:
-    parts = urlsplit(url)
-    default = 80 if parts.scheme == "rerun+http" else 443
-    try:
-        port = parts.port or default
-    except ValueError as exc:
-        raise ValueError(f"connect_url: bad port in {url!r}: {exc}") from exc
-    if not parts.hostname:
-        raise ValueError(f"connect_url: no host in {url!r}")
-    return parts.hostname, port
 
 
 def file_path_problem(path: Path) -> str | None:
@@ -697,7 +547,7 @@ class Telemetry:
         if cfg.spawn:
             self._guard("spawn", self._spawn_viewer)
         if cfg.connect_url is not None:
-            host, port = _host_port(cfg.connect_url)
+            host, port = host_port(cfg.connect_url)
             self._remotes.append(_Remote(cfg.connect_url, host, port))
         self._update_remotes(force=True)
 

@@ -27,15 +27,16 @@ takes ``now_s`` (monotonic seconds, same clock as the frame timestamps). Nothing
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Generic, TypeVar
 
 import can
+from pydantic import Field
 
 from rpic_can.codec import COUNTER_MODULUS, Codec, DecodedFrame, FrameRejected, Reason
+from rpic_can.section import Section
 
 __all__ = [
     "GNSS_MESSAGE",
@@ -83,9 +84,8 @@ BUS_SILENT = "bus_silent"
 T = TypeVar("T")
 
 
-@dataclass(frozen=True)
-class ValidityConfig:
-    """Receive-validity thresholds.
+class ValidityConfig(Section):
+    """Receive-validity thresholds (the ``[validity]`` table; validated here, once).
 
     Attributes:
         stale_periods: a message is stale when its last accepted frame is older than this many
@@ -93,31 +93,15 @@ class ValidityConfig:
         invalid_after: consecutive dropped frames that make a message invalid (≥ 1).
         valid_after: consecutive accepted frames that make an invalid message valid (≥ 1).
         bus_silence_s: no frame at all for longer than this (seconds, > 0) is a silent bus.
-        min_gnss_fix: lowest GNSS_FIX_QUALITY whose speed counts as a measurement (≥ 1;
+        min_gnss_fix: lowest GNSS_FIX_QUALITY whose speed counts as a measurement (1..5;
             0 is NO_FIX).
     """
 
-    stale_periods: float = 10.0
-    invalid_after: int = 3
-    valid_after: int = 3
-    bus_silence_s: float = 0.1
-    min_gnss_fix: int = 1
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.stale_periods) and self.stale_periods > 0):
-            raise ValueError(f"stale_periods: must be finite and > 0, got {self.stale_periods}")
-        for name in ("invalid_after", "valid_after"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name}: must be an int ≥ 1, got {value!r}")
-        if not (math.isfinite(self.bus_silence_s) and self.bus_silence_s > 0):
-            raise ValueError(f"bus_silence_s: must be finite and > 0, got {self.bus_silence_s}")
-        if (
-            isinstance(self.min_gnss_fix, bool)
-            or not isinstance(self.min_gnss_fix, int)
-            or self.min_gnss_fix < 1
-        ):
-            raise ValueError(f"min_gnss_fix: must be an int ≥ 1, got {self.min_gnss_fix!r}")
+    stale_periods: float = Field(10.0, gt=0, description="cycle times before a message is stale")
+    invalid_after: int = Field(3, ge=1, description="bad frames in a row that invalidate")
+    valid_after: int = Field(3, ge=1, description="good frames in a row that revalidate")
+    bus_silence_s: float = Field(0.1, gt=0, description="no frame at all for this long: silent bus")
+    min_gnss_fix: int = Field(1, ge=1, le=5)
 
 
 @dataclass(frozen=True)

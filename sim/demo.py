@@ -25,7 +25,7 @@ from pathlib import Path
 
 import can
 
-from rpic_can.config import ServiceConfig, TelemetrySinkConfig
+from rpic_can.config import ServiceConfig, TelemetryConfig
 from rpic_can.cruise import TickResult
 from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService
@@ -427,7 +427,7 @@ class Demo:
         o = self.options
         channel = f"rpic-demo-{os.getpid()}-{threading.get_ident()}-{id(self)}"
         rrd = o.rrd_path
-        sink = TelemetrySinkConfig(save_path=rrd, file_footer=o.rrd_footer)
+        sink = TelemetryConfig(save_path=rrd, file_footer=o.rrd_footer)
         journal = {} if o.journal is None else {"journal": {"path": str(o.journal)}}
         config = ServiceConfig.model_validate(
             {"bus": {"interface": "virtual", "channel": channel}, **journal}

@@ -34,6 +34,11 @@ def test_example_config_passes_and_matches_the_defaults() -> None:
         ({"design": {"eta_mps2": "big"}}, "design.eta_mps2", "valid number"),
         ({"controller": {"window": 2}}, "controller.window", "greater than or equal to 4"),
         ({"safety": {"torque_min_nm": 10}}, "safety.torque_min_nm", "less than or equal to 0"),
+        # the gate's rules live here only (GateConfig checks nothing: validation once)
+        ({"safety": {"torque_min_nm": 0, "torque_max_nm": 0}}, "safety", "must be below"),
+        ({"safety": {"torque_max_nm": float("inf")}}, "safety.torque_max_nm", "finite"),
+        ({"safety": {"rate_limit_nm_per_s": 0}}, "safety.rate_limit_nm_per_s", "greater than 0"),
+        ({"safety": {"min_valid_speed_sensors": 0}}, "safety.min_valid_speed_sensors", "greater"),
         (
             {"safety": {"min_valid_speed_sensors": 5}, "sensors": {"GNSS": {"enabled": False}}},
             "(file)",

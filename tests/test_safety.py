@@ -581,24 +581,6 @@ def test_history_is_bounded() -> None:
 
 
 @pytest.mark.parametrize(
-    ("kwargs", "name"),
-    [
-        ({"torque_min_nm": 10.0, "torque_max_nm": 10.0}, "torque_min_nm"),
-        ({"torque_max_nm": math.inf}, "torque_max_nm"),
-        ({"rate_limit_nm": 0.0}, "rate_limit_nm"),
-        ({"rate_limit_nm": 0.25}, "rate_limit_nm"),  # below the 0.5 N·m grid
-        ({"min_valid_speed_sensors": 0}, "min_valid_speed_sensors"),
-        ({"torque_max_nm": 100.2}, "torque_max_nm"),  # off the grid
-        ({"resolution_nm": -0.5}, "resolution_nm"),
-        ({"history": 0}, "history"),
-    ],
-)
-def test_config_errors_name_the_field(kwargs: dict[str, Any], name: str) -> None:
-    with pytest.raises(ValueError, match=name):
-        GateConfig(**kwargs)
-
-
-@pytest.mark.parametrize(
     ("inputs", "name"),
     [
         ({"valid_speed_sensors": -1}, "valid_speed_sensors"),
