@@ -25,7 +25,7 @@ import math
 import os
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
@@ -137,63 +137,33 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _cmd_demo(args: argparse.Namespace) -> int:
-    # SIGINT (Ctrl-C), SIGTERM and SIGHUP end the drive cleanly: the service sends its inactive
-    # request and closes the recording, and the summary and figure of what was driven follow;
-    # exit 0, as for `run`. The handlers go in first: a signal during the imports is not lost.
-    from collections.abc import Callable
+EXTENSION_GROUP = "rpic_can.commands"
+"""Entry-point group of commands other packages add to ``rpic-can`` (``demo``: the simulator's,
+``sim.demo_cli:main``). The service package never imports them: ``rpic-can run`` works where
+only ``rpic_can`` is installed."""
 
-    received: list[str] = []
-    stoppers: list[Callable[[str], None]] = []
 
-    def on_signal(signum: int, _frame: object) -> None:
-        received.append(signal.Signals(signum).name)
-        for stop in stoppers:
-            stop(received[0])
+def _cmd_extension(args: argparse.Namespace) -> int:
+    """Run a command another package provides (its own parser takes the arguments)."""
+    from importlib.metadata import entry_points
 
-    # A signal ignored on entry (SIGHUP under nohup, SIGINT in a background job) stays ignored.
-    handled = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-    previous = {
-        sig: signal.signal(sig, on_signal)
-        for sig in handled
-        if signal.getsignal(sig) is not signal.SIG_IGN
-    }
-    try:
-        from sim.demo import Demo, DemoOptionError, demo_options
-
+    found = entry_points(group=EXTENSION_GROUP, name=args.command)
+    why = f"no package here provides it (entry point {EXTENSION_GROUP}:{args.command})"
+    main: Callable[[list[str]], int] | None = None
+    for point in found:
         try:
-            options = demo_options(
-                args.duration,
-                attacks=args.attack,
-                seed=args.seed,
-                out_dir=args.out,
-                record=not args.no_rrd,
-                figure=not args.no_png,
-                journal=args.journal,
-            )
-        except DemoOptionError as error:
-            print(f"rpic-can demo: {error}", file=sys.stderr)
-            return EXIT_USAGE
-        demo = Demo(options)
-        stoppers.append(demo.stop)
-        if received:
-            demo.stop(received[0])
-        summary = demo.run()
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    print("\n".join(summary.lines()))
-    if summary.failure is not None:
+            main = point.load()
+        except ImportError as error:
+            why = f"{point.value} cannot be imported: {error}"
+        break
+    if main is None:
         print(
-            f"rpic-can demo: the drive ended on an internal error (logged above; the inactive "
-            f"request was sent): {summary.failure}",
+            f"rpic-can {args.command}: not available: {why}; it comes with the simulator "
+            "(sim/) of the rpic_can source tree: pip install . from a checkout",
             file=sys.stderr,
         )
-        return EXIT_FAILURE
-    if summary.figure_error is not None:
-        print(f"rpic-can demo: --out: {summary.figure_error}", file=sys.stderr)
-        return EXIT_FAILURE
-    return EXIT_OK
+        return EXIT_USAGE
+    return main(list(args.arguments))
 
 
 def _is_journal(path: Path) -> bool:
@@ -556,59 +526,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser(
         "demo",
-        help="drive a simulated car on a virtual bus (no hardware) and summarise",
-        description="The service and a simulated vehicle ECU on python-can's virtual bus, in "
-        "one process. Writes OUT/demo.rrd and OUT/demo.png. Ctrl-C (SIGINT), SIGTERM or "
-        "SIGHUP ends the drive early and cleanly: the summary and the figure of what was "
-        "driven are still written, and the exit status is 0. Exit 1: the drive ended on an "
-        "internal error (summary and figure still written) or the figure could not be "
-        "written. Exit 2: a wrong option (nothing is driven).",
-        epilog="attack kinds (any case): bias: adds MAG m/s; ramp: adds MAG m/s per second "
-        "since the start; freeze: repeats the reading at the start (MAG optional); gaussian: "
-        "adds zero-mean Gaussian noise of standard deviation MAG m/s (>= 0; also 'noise'); "
-        "scale: multiplies the reading by MAG (>= 0). MAG is finite, at most 1000 in size. "
-        "Sensors (any case): FL FR RL RR (wheel speeds), GNSS.",
+        help="drive a simulated car on a virtual bus (no hardware) and summarise; "
+        "`rpic-can demo --help` for its options (provided by the simulator, sim/)",
+        add_help=False,
     )
-    demo.add_argument(
-        "--duration",
-        type=float,
-        default=60.0,
-        metavar="SECONDS",
-        help="real seconds to drive, finite and > 0 (default: %(default)g)",
-    )
-    demo.add_argument(
-        "--attack",
-        action="append",
-        default=[],
-        metavar="SENSOR:KIND:MAG[@START]",
-        help="compromise SENSOR (FL FR RL RR GNSS) with KIND (bias ramp freeze gaussian "
-        "scale) of magnitude MAG from START s (default: 10), e.g. FL:bias:3 or "
-        "GNSS:ramp:0.5@20 (repeatable; default: none)",
-    )
-    demo.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        help="seed of the simulated noise and driver, >= 0 (default: %(default)s)",
-    )
-    demo.add_argument(
-        "--out",
-        type=Path,
-        default=Path("out/demo"),
-        metavar="FOLDER",
-        help="output folder, created if missing (default: %(default)s)",
-    )
-    demo.add_argument(
-        "--journal",
-        type=Path,
-        default=None,
-        metavar="PATH",
-        help="also write the drive's tick journal to PATH, which `rpic-can replay PATH "
-        "--check` reproduces exactly (default: none)",
-    )
-    demo.add_argument("--no-rrd", action="store_true", help="do not record telemetry")
-    demo.add_argument("--no-png", action="store_true", help="do not draw the figure")
-    demo.set_defaults(func=_cmd_demo)
+    demo.add_argument("arguments", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    demo.set_defaults(func=_cmd_extension)
 
     replay = sub.add_parser(
         "replay",
@@ -660,8 +583,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+EXTENSION_COMMANDS = ("demo",)
+"""Commands whose arguments their own package's parser takes (see :data:`EXTENSION_GROUP`)."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    given = list(sys.argv[1:] if argv is None else argv)
+    # `rpic-can [-v] demo ARGS...`: ARGS go to the demo's own parser untouched (argparse
+    # would take an option such as --help after the command name for its own).
+    head = 0
+    while head < len(given) and given[head] in ("-v", "--verbose"):
+        head += 1
+    if head < len(given) and given[head] in EXTENSION_COMMANDS:
+        _setup_logging(head > 0)
+        command = argparse.Namespace(command=given[head], arguments=given[head + 1 :])
+        return _cmd_extension(command)
+    args = build_parser().parse_args(given)
     _setup_logging(args.verbose)
     rc: int = args.func(args)
     return rc

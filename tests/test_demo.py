@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rpic_can.cli import build_parser, main
+from rpic_can.cli import main
 from rpic_can.control import ControlStatus
 from rpic_can.cruise import TickResult
 from rpic_can.safety import FaultCode, GateState, TorqueCommand
@@ -274,7 +274,7 @@ def test_help_shows_the_defaults_the_attack_kinds_and_the_sensors(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     with pytest.raises(SystemExit) as done:
-        build_parser().parse_args(["demo", "--help"])
+        main(["demo", "--help"])  # the simulator's parser, found through the entry point
     assert done.value.code == 0
     text = " ".join(capsys.readouterr().out.split())
     for default in ("(default: 60)", "(default: 0)", "(default: out/demo)", "(default: 10)"):

@@ -72,3 +72,45 @@ def test_benchmarks_import_nothing_from_the_tests() -> None:
             )
             for name in names:
                 assert name.split(".")[0] not in test_modules | {"tests"}, (bench.name, name)
+
+
+def test_the_service_package_never_imports_the_simulator() -> None:
+    """rpic_can/ works where sim/ is not installed: no module of it imports sim (the demo
+    comes in through the rpic_can.commands entry point, found only when asked for)."""
+    root = Path(__file__).resolve().parents[1]
+    upward = []
+    for path in sorted((root / "rpic_can").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom)
+                else []
+            )
+            upward += [f"{path.name}: {n}" for n in names if n == "sim" or n.startswith("sim.")]
+    assert not upward, upward
+    assert "sim" not in _imported("import rpic_can.cli; rpic_can.cli.build_parser()")
+
+
+def test_the_demo_command_comes_from_the_entry_point_and_says_so_when_missing(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import importlib.metadata
+
+    from rpic_can import cli
+
+    points = importlib.metadata.entry_points(group=cli.EXTENSION_GROUP, name="demo")
+    assert [p.value for p in points] == ["sim.demo_cli:main"]
+    monkeypatch.setattr(importlib.metadata, "entry_points", lambda **_: ())
+    assert cli.main(["demo", "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "rpic-can demo: not available" in err and "simulator (sim/)" in err
+
+
+def test_validating_a_configuration_does_not_load_the_rerun_adapter() -> None:
+    """config.py composes the telemetry section from rpic_can.telemetry_config, not from the
+    adapter (issue 12: ENTITY_GROUPS moved out of it)."""
+    loaded = _imported("import rpic_can.config; rpic_can.config.parse_config({})")
+    assert "rpic_can.telemetry_config" in loaded
+    assert "rpic_can.telemetry" not in loaded and not heavy_of(loaded)
