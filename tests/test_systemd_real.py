@@ -142,6 +142,8 @@ def test_a_sigkilled_daemon_is_restarted_and_the_new_process_sends_inactive_requ
     sandbox: Sandbox,
 ) -> None:
     before = show(sandbox, "MainPID", "NRestarts")
+    # The running process's journal (its header is written within a flush interval of READY).
+    sandbox.wait_for("the running daemon's journal", lambda: bool(journal_records(sandbox)), 30)
     killed_run = journal_records(sandbox)[0]["run_id"]
     assert sandbox.systemctl("kill", "--signal=SIGKILL", SERVICE).returncode == 0
     took = sandbox.wait_for(
