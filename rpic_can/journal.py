@@ -51,14 +51,13 @@ import math
 import os
 import platform
 import sys
-import threading
 import time
-from collections import deque
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Final, Literal
 
+from rpic_can.background import BatchWorker
 from rpic_can.safety import FaultCode, GateState
 
 __all__ = [
@@ -354,13 +353,15 @@ class JournalWriter:
         self._max_bytes = max_bytes
         self._flush_interval_s = flush_interval_s
         self._max_pending = max_pending
-        self._queue: deque[Record] = deque()
-        self._lock = threading.Lock()
-        self._wake = threading.Event()
-        self._closing = False
+        self._worker: BatchWorker[Record] = BatchWorker(
+            "rpic_can-journal",
+            self._handle,
+            period_s=flush_interval_s,
+            capacity=max_pending,
+            overflow="refuse",  # a gap would make the replay lie: stop instead
+        )
         self._active = False
         self._failed = False
-        self._thread: threading.Thread | None = None
         self._file: Any = None
         self._size = 0
         self._segment = 0
@@ -399,8 +400,7 @@ class JournalWriter:
             self._fail(error)
             return False
         self._active = True
-        self._thread = threading.Thread(target=self._run, name="rpic_can-journal", daemon=True)
-        self._thread.start()
+        self._worker.start()
         return True
 
     # -- the loop's side -----------------------------------------------------------------
@@ -417,16 +417,14 @@ class JournalWriter:
             self._put(entry)
 
     def _put(self, record: Record) -> None:
-        with self._lock:
-            behind = len(self._queue)
-            if behind < self._max_pending:
-                self._queue.append(record)
-                return
-            self._active = False
-            ticks = self._taken - 1  # this record is not written
-            overruns = self._last_k - ticks if ticks else 0  # k = ticks before + overruns
-            self._queue.append(EndEntry("journal writer fell behind", ticks, overruns))
-        self._wake.set()
+        if self._worker.put(record):
+            return
+        behind = self._worker.pending
+        self._active = False
+        ticks = self._taken - 1  # this record is not written
+        overruns = self._last_k - ticks if ticks else 0  # k = ticks before + overruns
+        self._worker.put(EndEntry("journal writer fell behind", ticks, overruns), force=True)
+        self._worker.wake()
         _LOG.error(
             "journal %s: the writer fell %d records behind; journal stopped, the service goes on",
             self.path,
@@ -435,34 +433,20 @@ class JournalWriter:
 
     def close(self, *, reason: str, ticks: int, overruns: int, timeout_s: float = 2.0) -> None:
         """Write what is queued and an ``end`` record, close the file (waits ≤ ``timeout_s``)."""
-        with self._lock:
-            if self._active:
-                self._queue.append(EndEntry(reason, ticks, overruns))
-            self._active = False
-            self._closing = True
-        self._wake.set()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-            if self._thread.is_alive():
-                _LOG.error("journal %s: not flushed within %g s on close", self.path, timeout_s)
-                return
+        if self._active:
+            self._worker.put(EndEntry(reason, ticks, overruns), force=True)
+        self._active = False
+        if not self._worker.close(timeout_s):
+            _LOG.error("journal %s: not flushed within %g s on close", self.path, timeout_s)
+            return
         self._close_file()
 
-    # -- the writer thread -----------------------------------------------------------------
-    def _run(self) -> None:
-        while True:
-            self._wake.wait(self._flush_interval_s)
-            self._wake.clear()
-            with self._lock:
-                records = list(self._queue)
-                self._queue.clear()
-                closing = self._closing
-            if records and not self._failed:
-                cpu0 = time.thread_time()
-                self._flush(records)
-                self.cpu_s += time.thread_time() - cpu0
-            if closing or self._failed:
-                return
+    # -- the writer thread (rpic_can.background) --------------------------------------------
+    def _handle(self, records: list[Record]) -> None:
+        if records and not self._failed:
+            cpu0 = time.thread_time()
+            self._flush(records)
+            self.cpu_s += time.thread_time() - cpu0
 
     def _flush(self, records: list[Record]) -> None:
         lines: list[bytes] = []
@@ -509,8 +493,7 @@ class JournalWriter:
         self._active = False
         detail = error.strerror if isinstance(error, OSError) and error.strerror else error
         _LOG.error("journal %s: %s; journal off, the service goes on", self.path, detail)
-        with self._lock:
-            self._queue.clear()
+        self._worker.discard()
         self._close_file()
 
     def _close_file(self) -> None:

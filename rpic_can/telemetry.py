@@ -54,13 +54,13 @@ import sys
 import threading
 import time
 import uuid
-from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any, Final
 
+from rpic_can.background import BatchWorker
 from rpic_can.telemetry_config import ENTITY_GROUPS, TelemetryConfig, check_connect_url, host_port
 
 if TYPE_CHECKING:  # pragma: no cover - typing only; rerun is imported lazily
@@ -372,15 +372,18 @@ class Telemetry:
         self._input_unit = input_unit
         self._decimate = config.decimate
         self._group_every = {g: config.entity_decimate.get(g, 1) for g in ENTITY_GROUPS}
-        self._lock = threading.Lock()
-        self._queue: deque[_Item] = deque(maxlen=config.queue_size)
-        self._dropped = 0
+        self._lock = threading.Lock()  # the counters below, from the caller and the thread
+        self._worker: BatchWorker[_Item] = BatchWorker(
+            "rpic_can-telemetry",
+            self._handle,
+            period_s=config.flush_period_s,
+            capacity=config.queue_size,
+            overflow="drop_oldest",  # the newest data matters; drops are counted and shown
+        )
         self._invalid = 0
         self._errors = 0
         self._written = 0
         self._closed = False
-        self._wake = threading.Event()
-        self._thread: threading.Thread | None = None
         self._recording_id = recording_id if recording_id is not None else uuid.uuid4().hex
         self._local: Any = None
         self._file: Any = None
@@ -412,8 +415,7 @@ class Telemetry:
             for stream in self._streams():
                 _drop_stream(stream)
             raise
-        self._thread = threading.Thread(target=self._run, name="rpic_can-telemetry", daemon=True)
-        self._thread.start()
+        self._worker.start()
 
     # -- caller side -------------------------------------------------------------------------
 
@@ -425,7 +427,7 @@ class Telemetry:
     @property
     def dropped(self) -> int:
         """Records (and events) dropped because the hand-off queue was full."""
-        return self._dropped
+        return self._worker.dropped
 
     @property
     def invalid(self) -> int:
@@ -483,10 +485,7 @@ class Telemetry:
             self._invalid += 1
 
     def _put(self, item: _Item) -> None:
-        with self._lock:
-            if len(self._queue) == self._queue.maxlen:
-                self._dropped += 1
-            self._queue.append(item)
+        self._worker.put(item)
 
     def close(self) -> None:
         """Send what is queued, then finish every sink.
@@ -499,9 +498,7 @@ class Telemetry:
             self._closed = True
             return
         self._closed = True
-        self._wake.set()
-        if self._thread is not None:
-            self._thread.join()
+        self._worker.close()
         for stream in self._streams():
             try:
                 stream.flush(timeout_sec=self._config.close_timeout_s)
@@ -768,24 +765,17 @@ class Telemetry:
         for path, archetype in statics:
             rec.log(path, archetype, static=True)
 
-    def _run(self) -> None:
-        period = self._config.flush_period_s
-        while True:
-            closing = self._wake.wait(period)
-            with self._lock:
-                items = list(self._queue)
-                self._queue.clear()
-            try:
-                if self._remotes:
-                    self._update_remotes()
-                if items:
-                    self._send(items)
-                self._rotate_file()
-            except Exception as exc:
-                self._errors += 1
-                _LOG.warning("telemetry: a batch of %d items was not sent: %s", len(items), exc)
-            if closing:
-                return
+    def _handle(self, items: list[_Item]) -> None:
+        """One period of the background thread (rpic_can.background): viewers, send, rotate."""
+        try:
+            if self._remotes:
+                self._update_remotes()
+            if items:
+                self._send(items)
+            self._rotate_file()
+        except Exception as exc:
+            self._errors += 1
+            _LOG.warning("telemetry: a batch of %d items was not sent: %s", len(items), exc)
 
     def _streams(self) -> list[Any]:
         return [
@@ -989,6 +979,6 @@ class Telemetry:
         send(
             "timing/telemetry_dropped",
             last,
-            rr.Scalars.columns(scalars=np.array([float(self._dropped)])),
+            rr.Scalars.columns(scalars=np.array([float(self._worker.dropped)])),
         )
         return chunks

@@ -630,3 +630,30 @@ def test_an_internal_error_still_journals_the_final_request(tmp_path: Path) -> N
     on_bus = [(f["active"], f["torque"]) for f in json.loads(record.read_text())]
     assert [(int(t.torque.signals["REQUEST_ACTIVE"]), float(t.torque.signals["TORQUE_REQUEST"]))
             for t in ticks] + [(0, 0.0)] == on_bus  # fmt: skip
+
+
+# ---------------------------------------------------------------------------- the shared worker
+def test_the_background_worker_refuses_or_drops_when_full_and_hands_over_in_order() -> None:
+    """rpic_can.background.BatchWorker, which the journal (refuse) and telemetry (drop the
+    oldest) share: batches keep the order, a full queue does what the sink chose, close hands
+    over the rest."""
+    from rpic_can.background import BatchWorker
+
+    batches: list[list[int]] = []
+    refuse: BatchWorker[int] = BatchWorker(
+        "t-refuse", batches.append, period_s=60.0, capacity=3, overflow="refuse"
+    )
+    assert [refuse.put(i) for i in range(5)] == [True, True, True, False, False]
+    assert refuse.put(99, force=True) and refuse.dropped == 2 and refuse.pending == 4
+    refuse.start()
+    assert refuse.close(timeout_s=10.0)
+    assert [x for b in batches for x in b] == [0, 1, 2, 99]
+    batches.clear()
+    drop: BatchWorker[int] = BatchWorker(
+        "t-drop", batches.append, period_s=60.0, capacity=3, overflow="drop_oldest"
+    )
+    assert all(drop.put(i) for i in range(5)) and drop.dropped == 2
+    drop.start()
+    drop.wake()
+    assert drop.close(timeout_s=10.0)
+    assert [x for b in batches for x in b] == [2, 3, 4]
