@@ -28,6 +28,7 @@ from hil.harness import (
 from rpic_can.codec import Codec
 
 KILL_DAEMON_AT_S = 16.0
+WATCHDOG_S = 20.0
 UNIT = ROOT / "service" / "rpic-can.service"
 SERVICE = "rpic-can.service"
 
@@ -69,15 +70,17 @@ def test_sigkilled_daemon_is_restarted_by_systemd(
     config = directory / "hil.toml"
     config.write_text(hil_config(channel))
     config.chmod(0o644)
-    # The unit as installed, with two settings scaled for the emulated VM (Python starts ~40x
-    # slower there): start-up within 600 s instead of 60, a 5 s watchdog instead of 1 s.
+    # The unit as installed, with two settings scaled for the emulated VM (Python runs ~40x
+    # slower there): start-up within 600 s instead of 60, a 20 s watchdog instead of 1 s (the
+    # watchdog itself is tested at 1 s under systemd on the host, tests/test_systemd_real.py;
+    # at 5 s a loaded VM's restarted daemon missed it: run of 2026-12-18).
     unit = render_unit(
         UNIT.read_text(),
         exec_start=f"{RPIC_CAN} run --config {config}",
         visible=[ROOT, *interpreter_paths(), directory],
         log=directory / "daemon.log",
         results=directory / "results" / "rpic-can.results",
-        settings={"TimeoutStartSec": f"{START_TIMEOUT_S:g}", "WatchdogSec": "5s"},
+        settings={"TimeoutStartSec": f"{START_TIMEOUT_S:g}", "WatchdogSec": f"{WATCHDOG_S:g}s"},
     )
     recorder = candump_recorder()
     vehicle = None
@@ -120,6 +123,11 @@ def test_sigkilled_daemon_is_restarted_by_systemd(
     why = f"daemon output:\n{log}\nruns: {results}"
 
     # systemd saw the kill for what it is and restarted after RestartSec (0.2 s).
+    if any(r.startswith("watchdog ") for r in results):
+        pytest.fail(
+            f"the VM was starved: a daemon's loop did not run for {WATCHDOG_S:g} s (systemd's "
+            f"watchdog killed it: {results}); run the vcan suite on a less loaded host\n{why}"
+        )
     assert results == ["signal killed KILL", "success exited 0"], why
     assert first_start < kill_sent < second_start < stopped_at, why
     earliest, latest = second_start - killed_at, second_start - kill_sent
