@@ -211,7 +211,8 @@ def systemd_sandbox(
         [
             "sh",
             "-c",
-            f"{join} && exec unshare --pid --fork --mount --uts --cgroup --mount-proc {script}",
+            f"{join} && exec unshare --pid --fork --kill-child --mount --uts --cgroup "
+            f"--mount-proc {script}",
         ],
         stdout=log,
         stderr=subprocess.STDOUT,
