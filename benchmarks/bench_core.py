@@ -121,7 +121,7 @@ def bench_cruise_tick() -> None:
     """``CruiseControl.tick`` alone, on the fleet drive of a light and a heavy, slow car."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from rpic_can.codec import Codec
-    from rpic_can.cruise import CruiseControl, validity_config
+    from rpic_can.cruise import CruiseControl
     from rpic_can.validity import Receiver
     from sim.ecu import VehicleEcu
     from sim.fleet import fleet_config, fleet_drive, get_car
@@ -132,7 +132,7 @@ def bench_cruise_tick() -> None:
         config, drive = fleet_config(car), fleet_drive(car)
         codec = Codec()
         ecu = VehicleEcu(drive.script, codec=codec, seed=1)
-        receiver = Receiver(codec, validity_config(config))
+        receiver = Receiver(codec, config.validity)
         cruise = CruiseControl(config)
         cruise.warm_up()
         request_id = codec.spec("TORQUE_REQUEST").frame_id

@@ -59,7 +59,6 @@ class ConfigError(ValueError):
         super().__init__(f"invalid configuration {source}:\n{lines}")
 
 
-_Section = Section  # strict: no coercion, no inf/NaN, no unknown keys (rpic_can.section)
 
 
 @lru_cache(maxsize=1)
@@ -68,7 +67,7 @@ def torque_signal_range() -> tuple[float, float, float]:
     return Codec().signal_range("TORQUE_REQUEST", "TORQUE_REQUEST")
 
 
-class BusConfig(_Section):
+class BusConfig(Section):
     """The CAN bus (python-can's ``interface`` and ``channel``)."""
 
     interface: str = "socketcan"
@@ -86,7 +85,7 @@ class BusConfig(_Section):
         return value
 
 
-class LoopConfig(_Section):
+class LoopConfig(Section):
     """Timing of the service loop."""
 
     rate_hz: float = Field(
@@ -130,7 +129,7 @@ class LoopConfig(_Section):
         return self
 
 
-class SensorConfig(_Section):
+class SensorConfig(Section):
     """One speed sensor: ``reading = gain · speed + noise`` with noise ``std_mps``."""
 
     enabled: bool = True
@@ -151,7 +150,7 @@ class GnssSensorConfig(SensorConfig):
     use_frame_accuracy: bool = True
 
 
-class SensorsConfig(_Section):
+class SensorsConfig(Section):
     FL: SensorConfig = SensorConfig()
     FR: SensorConfig = SensorConfig()
     RL: SensorConfig = SensorConfig()
@@ -163,7 +162,7 @@ class SensorsConfig(_Section):
         return value
 
 
-class FusionConfig(_Section):
+class FusionConfig(Section):
     policy: Literal["paper", "chi2"] = "paper"
     max_corrupted: int | None = Field(
         None, ge=0, description="sensors that may lie; None: the most the count allows"
@@ -171,7 +170,7 @@ class FusionConfig(_Section):
     significance: float = Field(0.01, gt=0, lt=1, description="chi2 policy's test level")
 
 
-class DesignConfig(_Section):
+class DesignConfig(Section):
     """Proposition 3, per control period, in m/s."""
 
     alpha_star: float = Field(0.4, ge=0, le=1, description="desired contraction of e² per period")
@@ -183,7 +182,7 @@ class DesignConfig(_Section):
     )
 
 
-class ControllerConfig(_Section):
+class ControllerConfig(Section):
     """The speed controller. ``form = "vehicle"`` (the default) identifies the car by its
     structure and plans through the powertrain (docs/controller.md); ``"window"`` is the paper's
     literal window regression on period means (``window`` .. ``rcond`` apply to it only)."""
@@ -246,7 +245,7 @@ class ControllerConfig(_Section):
         return self
 
 
-class ReferenceConfig(_Section):
+class ReferenceConfig(Section):
     """Comfort limits of the set-speed shaping, inside ISO 15622's envelope for ACC
     (+2.0 / −3.5 m/s², the braking figure a 2 s average; jerk 2.5 m/s³ at speed, 5 below
     5 m/s). The reference keeps a margin below the envelope (1.8 / 3.2 m/s²) so that the
@@ -284,7 +283,7 @@ class ReferenceConfig(_Section):
         return self
 
 
-class SafetyConfig(_Section):
+class SafetyConfig(Section):
     """Command limits and engagement rules (DESIGN.md §4)."""
 
     torque_min_nm: float = Field(-3000.0, le=0)
@@ -313,7 +312,7 @@ class SafetyConfig(_Section):
         return self
 
 
-class JournalConfig(_Section):
+class JournalConfig(Section):
     """The tick journal for ``rpic-can replay`` (docs/replay.md); off unless ``path`` is set."""
 
     path: Path | None = Field(
@@ -338,7 +337,7 @@ class JournalConfig(_Section):
         return value
 
 
-class ServiceConfig(_Section):
+class ServiceConfig(Section):
     """The whole configuration file."""
 
     bus: BusConfig = BusConfig()

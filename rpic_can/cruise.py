@@ -46,7 +46,7 @@ from rpic_can.safety import (
     TorqueCommand,
     Transition,
 )
-from rpic_can.validity import Receiver, ReceiveSnapshot, ValidityConfig
+from rpic_can.validity import Receiver, ReceiveSnapshot
 from rpic_can.vehicle_control import VehicleControlSettings, VehicleCruiseController
 from rpic_can.warm_up import synthetic_drive
 from rpic_can.window_cruise import WindowCruiseController
@@ -59,7 +59,6 @@ __all__ = [
     "reference_limits",
     "request_signals",
     "status_signals",
-    "validity_config",
 ]
 
 
@@ -132,11 +131,6 @@ def status_signals(result: TickResult, overruns: int) -> dict[str, float | int]:
         "FAULT_CODE": int(result.fault),
         "OVERRUNS": min(overruns, 65_535),
     }
-
-
-def validity_config(config: ServiceConfig) -> ValidityConfig:
-    """The receive-validity thresholds of the configuration (its validated section, as is)."""
-    return config.validity
 
 
 def gate_config(config: ServiceConfig) -> GateConfig:
@@ -285,7 +279,7 @@ class CruiseControl:
             return command.torque_nm, command.active
 
         synthetic_drive(
-            codec, Receiver(codec, validity_config(self.config)), self.config.loop.tick_s, step
+            codec, Receiver(codec, self.config.validity), self.config.loop.tick_s, step
         )
 
     def force_fault(self, now_s: float, fault: FaultCode) -> GateOutput:

@@ -39,7 +39,6 @@ from rpic_can.cruise import (
     TickResult,
     request_signals,
     status_signals,
-    validity_config,
 )
 from rpic_can.cruise_controller import CruiseController
 from rpic_can.journal import (
@@ -72,7 +71,8 @@ OWN_MESSAGES: Final = ("TORQUE_REQUEST", "RPIC_STATUS")
 """The messages the daemon sends (it never feeds them to its own validity layer)."""
 
 TX_FAILURES_FOR_BUS_FAULT: Final = 10
-"""Consecutive failed sends (ticks) after which the bus is treated as faulty."""
+"""Consecutive failed sends after which the bus is treated as faulty (frames, not ticks: a
+status tick's request and status frame count as two)."""
 
 CONTROLLER_STATUS_MEANING: Final = {
     "conservative": " (the car is not identified yet: planning with a cautious gain)",
@@ -186,7 +186,7 @@ class ControlLoop:
     ) -> None:
         self.config = config
         self.codec = Codec()
-        self.receiver = Receiver(self.codec, validity_config(config))
+        self.receiver = Receiver(self.codec, config.validity)
         self.cruise = CruiseControl(config, controller)
         self.transmit = transmit
         self.k = 0

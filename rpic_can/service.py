@@ -37,7 +37,7 @@ import can
 
 from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
-from rpic_can.cruise import CruiseControl, TickResult, request_signals, validity_config
+from rpic_can.cruise import CruiseControl, TickResult, request_signals
 from rpic_can.journal import FinalEntry, JournalWriter
 from rpic_can.loop import (
     OWN_MESSAGES,
@@ -200,7 +200,7 @@ def preflight(config: ServiceConfig) -> list[str]:
         ValueError, RuntimeError, OSError: what would stop ``run`` from starting.
     """
     codec = Codec()
-    Receiver(codec, validity_config(config))
+    Receiver(codec, config.validity)
     cruise = CruiseControl(config)
     cruise.warm_up()
     s = config.safety
@@ -432,7 +432,8 @@ class CruiseService:
         if text != self._status_text:
             self._status_text = text
             self.notify.status(text)
-        self.telemetry.log(self._record(out))
+        if self.telemetry.enabled:  # the record is not built for nothing
+            self.telemetry.log(self._record(out))
         self._last = result
         if self.on_tick is not None:
             self.on_tick(result)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 __all__ = ["build_parser", "main", "run"]
 
-EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+from rpic_can.cli import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -181,7 +181,7 @@ def test_the_warm_up_drive_runs_the_paths_a_drive_takes(
     transition a driver causes, a lying wheel out-voted, and plans that meet their bounds."""
     from rpic_can import cruise as cruise_module
     from rpic_can.codec import Codec
-    from rpic_can.cruise import CruiseControl, validity_config
+    from rpic_can.cruise import CruiseControl
     from rpic_can.planner import TorquePlan, plan_torque
     from rpic_can.validity import Receiver, ReceiveSnapshot
     from rpic_can.warm_up import DRIVE_S, synthetic_drive
@@ -202,7 +202,7 @@ def test_the_warm_up_drive_runs_the_paths_a_drive_takes(
         return results[-1].command.torque_nm, results[-1].command.active
 
     ticks = synthetic_drive(
-        codec, Receiver(codec, validity_config(config)), config.loop.tick_s, step
+        codec, Receiver(codec, config.validity), config.loop.tick_s, step
     )
     assert ticks == len(results) == round(DRIVE_S * rate_hz)
     reasons = [r.transition.reason.value for r in results if r.transition is not None]
@@ -239,13 +239,13 @@ def test_warm_up_leaves_the_decisions_unchanged() -> None:
     drive on scratch objects): on the same frames a warmed instance decides exactly what a cold
     one does."""
     from rpic_can.codec import Codec
-    from rpic_can.cruise import CruiseControl, validity_config
+    from rpic_can.cruise import CruiseControl
     from rpic_can.validity import Receiver
     from sim.ecu import VehicleEcu
 
     codec = Codec()
     ecu = VehicleEcu(DRIVE, codec=codec, seed=1)
-    receiver = Receiver(codec, validity_config(CONFIG))
+    receiver = Receiver(codec, CONFIG.validity)
     cold, warm = CruiseControl(CONFIG), CruiseControl(CONFIG)
     warm.warm_up()
     assert warm.controller.status is ControlStatus.IDLE  # its own controller untouched

@@ -24,6 +24,18 @@ def heavy_of(modules: set[str]) -> list[str]:
     return sorted(m for m in modules for h in HEAVY if m == h or m.startswith(h + "."))
 
 
+def imported_names(source: str) -> list[str]:
+    """The modules a source file imports (``import a.b`` and ``from a.b import c``: ``a.b``),
+    anywhere in it, function bodies included."""
+    names: list[str] = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            names.append(node.module or "")
+    return names
+
+
 def _imported(code: str) -> set[str]:
     probe = f"{code}\nimport sys\nprint(' '.join(sorted(sys.modules)))"
     done = subprocess.run(
@@ -62,16 +74,8 @@ def test_benchmarks_import_nothing_from_the_tests() -> None:
     for bench in sorted((root / "benchmarks").glob("*.py")):
         source = bench.read_text(encoding="utf-8")
         assert '"tests"' not in source, f"{bench.name} puts tests/ on its path"
-        for node in ast.walk(ast.parse(source)):
-            names = (
-                [a.name for a in node.names]
-                if isinstance(node, ast.Import)
-                else [node.module or ""]
-                if isinstance(node, ast.ImportFrom)
-                else []
-            )
-            for name in names:
-                assert name.split(".")[0] not in test_modules | {"tests"}, (bench.name, name)
+        for name in imported_names(source):
+            assert name.split(".")[0] not in test_modules | {"tests"}, (bench.name, name)
 
 
 def test_the_service_package_never_imports_the_simulator() -> None:
@@ -80,15 +84,8 @@ def test_the_service_package_never_imports_the_simulator() -> None:
     root = Path(__file__).resolve().parents[1]
     upward = []
     for path in sorted((root / "rpic_can").glob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = (
-                [a.name for a in node.names]
-                if isinstance(node, ast.Import)
-                else [node.module or ""]
-                if isinstance(node, ast.ImportFrom)
-                else []
-            )
-            upward += [f"{path.name}: {n}" for n in names if n == "sim" or n.startswith("sim.")]
+        names = imported_names(path.read_text())
+        upward += [f"{path.name}: {n}" for n in names if n == "sim" or n.startswith("sim.")]
     assert not upward, upward
     assert "sim" not in _imported("import rpic_can.cli; rpic_can.cli.build_parser()")
 

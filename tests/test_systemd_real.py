@@ -95,6 +95,21 @@ def show(box: Sandbox, *props: str, unit: str = SERVICE) -> dict[str, str]:
     return box.show(unit, *props)
 
 
+def wait_for_restart(sandbox: Sandbox, before: dict[str, str], what: str) -> float:
+    """Wait until systemd has restarted the service once more (``before``: its ``MainPID`` and
+    ``NRestarts`` then) and the new process runs; returns the seconds it took."""
+    took = sandbox.wait_for(
+        what,
+        lambda: (
+            show(sandbox, "NRestarts", "SubState")
+            == {"NRestarts": str(int(before["NRestarts"]) + 1), "SubState": "running"}
+        ),
+        60,
+    )
+    assert show(sandbox, "MainPID")["MainPID"] != before["MainPID"]
+    return took
+
+
 def journal_records(box: Sandbox, name: str = "journal.jsonl") -> list[dict[str, Any]]:
     path = box.varlib / "rpic-can" / name
     if not path.exists():
@@ -126,15 +141,7 @@ def test_type_notify_start_returns_when_the_daemon_is_ready(sandbox: Sandbox) ->
 def test_the_watchdog_kills_a_stalled_daemon_and_it_is_restarted(sandbox: Sandbox) -> None:
     before = show(sandbox, "MainPID", "NRestarts")
     assert sandbox.systemctl("kill", "--signal=SIGSTOP", SERVICE).returncode == 0
-    took = sandbox.wait_for(
-        "a restart after the watchdog timeout",
-        lambda: (
-            show(sandbox, "NRestarts")["NRestarts"] == str(int(before["NRestarts"]) + 1)
-            and show(sandbox, "ActiveState")["ActiveState"] == "active"
-        ),
-        60,
-    )
-    assert show(sandbox, "MainPID")["MainPID"] != before["MainPID"]
+    took = wait_for_restart(sandbox, before, "a restart after the watchdog timeout")
     # systemd's watchdog result, SIGABRT (WatchdogSignal=); "dumped" where cores are allowed
     assert sandbox.results(SERVICE)[-1] in ("watchdog killed ABRT", "watchdog dumped ABRT")
     print(f"stalled (SIGSTOP) daemon restarted after {took:.1f} s (WatchdogSec=1s)")
@@ -148,14 +155,7 @@ def test_a_sigkilled_daemon_is_restarted_and_the_new_process_sends_inactive_requ
     sandbox.wait_for("the running daemon's journal", lambda: bool(journal_records(sandbox)), 30)
     killed_run = journal_records(sandbox)[0]["run_id"]
     assert sandbox.systemctl("kill", "--signal=SIGKILL", SERVICE).returncode == 0
-    took = sandbox.wait_for(
-        "a restart after SIGKILL",
-        lambda: (
-            show(sandbox, "NRestarts")["NRestarts"] == str(int(before["NRestarts"]) + 1)
-            and show(sandbox, "SubState")["SubState"] == "running"
-        ),
-        60,
-    )
+    took = wait_for_restart(sandbox, before, "a restart after SIGKILL")
 
     def new_run() -> bool:
         records = journal_records(sandbox)
