@@ -63,6 +63,10 @@ class LagEstimator:
         prior_lag_s: time constant assumed before data, s.
         forgetting: per-tick forgetting factor of the sums, in (0, 1].
         prior_weight_nm2: weight of the prior, in squared N·m of request movement.
+        consistency_nm: a tick whose applied torque moved beyond what any considered lag could
+            do — past the delayed request or away from it — by more than this (N·m) is not a
+            response to the request (the driver's pedal, an intervention) and is not learnt
+            from; counted in :attr:`rejected`.
     """
 
     def __init__(
@@ -72,6 +76,7 @@ class LagEstimator:
         prior_lag_s: float = 0.3,
         forgetting: float = 0.999,
         prior_weight_nm2: float = 1e4,
+        consistency_nm: float = 20.0,
     ) -> None:
         if not (math.isfinite(tick_s) and tick_s > 0.0):
             raise ValueError(f"tick_s: must be finite and > 0, got {tick_s}")
@@ -83,7 +88,11 @@ class LagEstimator:
             raise ValueError(f"forgetting: must be in (0, 1], got {forgetting}")
         if not (math.isfinite(prior_weight_nm2) and prior_weight_nm2 > 0.0):
             raise ValueError(f"prior_weight_nm2: must be finite and > 0, got {prior_weight_nm2}")
+        if not (math.isfinite(consistency_nm) and consistency_nm >= 0.0):
+            raise ValueError(f"consistency_nm: must be finite and >= 0, got {consistency_nm}")
         self.tick_s = float(tick_s)
+        self.consistency_nm = float(consistency_nm)
+        self.rejected = 0
         self.max_dead_ticks = max_dead_ticks
         self.forgetting = float(forgetting)
         self.prior_gain = 1.0 if prior_lag_s == 0.0 else -math.expm1(-tick_s / prior_lag_s)
@@ -116,6 +125,12 @@ class LagEstimator:
         # T(now) − T(prev) = γ (c(prev − δ) − T(prev)); c(prev − δ) is _sent[δ].
         x = np.fromiter(self._sent, float, len(self._sxx)) - previous
         y = applied_nm - previous
+        # T(now) − T(prev) lies between 0 and x[δ] for a lag with γ in (0, 1]: outside every
+        # such range, the torque did not move in response to the request.
+        tol = self.consistency_nm
+        if y > max(0.0, float(x.max())) + tol or y < min(0.0, float(x.min())) - tol:
+            self.rejected += 1
+            return
         lam = self.forgetting
         self._sxx = lam * self._sxx + x * x + (1.0 - lam) * self.prior_weight
         self._sxy = lam * self._sxy + x * y + (1.0 - lam) * self.prior_weight * self.prior_gain

@@ -110,6 +110,32 @@ def test_lag_estimator_finds_time_constant_and_dead_time() -> None:
         assert estimate.dead_ticks == round(dead_s / TICK_S), (lag_s, dead_s)
 
 
+def test_torque_the_request_did_not_ask_for_is_not_learnt() -> None:
+    """The driver's accelerator adds ~100 N·m a tick for four ticks before the cruise frame
+    saying so arrives, while the request moves 10 N·m a tick: no lag with γ in (0, 1] does
+    that. Learnt, those ticks once made a 0.1 s powertrain a 5 s one (the override manoeuvre
+    on the heavy van)."""
+    params = VehicleParams(torque_lag_s=0.1)
+    car = LongitudinalVehicle(params, 15.0)
+    lag = LagEstimator(TICK_S, max_dead_ticks=25)
+    rng = np.random.default_rng(4)
+    sent = math.nan
+    for k in range(1500):
+        lag.observe(sent, round(car.torque_nm * 2.0) / 2.0)
+        sent = 300.0 + (200.0 if (k // 150) % 2 else 0.0) + rng.normal(0.0, 20.0)
+        car.advance(TICK_S, sent)
+    before = lag.estimate()
+    assert before.time_constant_s == pytest.approx(0.1, rel=0.1)
+    applied = car.torque_nm
+    for _ in range(4):  # the pedal, on the report
+        lag.observe(sent, applied + 100.0)
+        applied, sent = applied + 100.0, sent + 10.0
+    after = lag.estimate()
+    assert lag.rejected == 4
+    assert after.time_constant_s == pytest.approx(before.time_constant_s)
+    assert after.dead_ticks == before.dead_ticks
+
+
 def test_box_qp_matches_scipy_bounded_least_squares() -> None:
     rng = np.random.default_rng(11)
     for trial in range(200):
