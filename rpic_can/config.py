@@ -273,6 +273,14 @@ class ReferenceConfig(Section):
     low_speed_mps: float = Field(
         5.0, ge=0, le=20, description="below this speed the low-speed jerk limit applies, m/s"
     )
+    follow_powertrain_lag: bool = Field(
+        True,
+        description=(
+            "pass the shaped reference through the powertrain's identified delay (lag + dead "
+            "time) before the car is asked to follow it: no catching up on a delay, so no jerk "
+            "beyond the limit; the set speed is reached that much later"
+        ),
+    )
 
     @model_validator(mode="after")
     def _inside_envelope(self) -> ReferenceConfig:

@@ -32,7 +32,7 @@ import numpy as np
 from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
 from rpic_can.control import ControlStatus, ParameterInvariantController
-from rpic_can.cruise_controller import CommandLimits, CruiseController, PeriodInput
+from rpic_can.cruise_controller import Capability, CommandLimits, CruiseController, PeriodInput
 from rpic_can.design import design_alpha
 from rpic_can.estimator import EstimatorSettings
 from rpic_can.fusion import FusionResult, fuse, max_corrupted
@@ -146,6 +146,10 @@ def gate_config(config: ServiceConfig) -> GateConfig:
     )
 
 
+MAX_REFERENCE_DELAY_S = 1.0
+"""Longest powertrain delay the reference follows through, s: beyond any car's (0.1–0.8 s in
+the fleet), so an identification gone wrong cannot hold the reference back for long."""
+
 MAX_HANDOVER_ACCEL_MPS2 = 5.0
 """Largest acceleration the reference starts with when taking over from the driver, m/s²."""
 
@@ -237,6 +241,7 @@ class CruiseControl:
         self._measured_accel_mps2 = math.nan
         self._reference_from_mps = math.nan
         self._reference_ticks = 0
+        self._reference_lag_s = 0.0  # the powertrain delay the reference follows through, s
         self._alpha = config.design.alpha_fallback
         self._alpha_bound: float | None = None
 
@@ -278,9 +283,7 @@ class CruiseControl:
             command = scratch.tick(snapshot).command
             return command.torque_nm, command.active
 
-        synthetic_drive(
-            codec, Receiver(codec, self.config.validity), self.config.loop.tick_s, step
-        )
+        synthetic_drive(codec, Receiver(codec, self.config.validity), self.config.loop.tick_s, step)
 
     def force_fault(self, now_s: float, fault: FaultCode) -> GateOutput:
         """Latch a fault seen outside the numeric path (internal error, loop overrun)."""
@@ -302,11 +305,17 @@ class CruiseControl:
             if cruise is not None
             else math.nan
         )
+        # While the driver presses a pedal (or the command that says so is not valid) the
+        # applied torque is the driver's, not the powertrain's response to the request: the
+        # response is not learnt from it (one such tick once made a 0.1 s powertrain a 5 s one).
+        followed_nm = self._last_sent_nm
+        if cruise is None or cruise.accel_pressed or cruise.brake_pressed:
+            followed_nm = math.nan
         controller_fault = self.controller.observe_tick(
             fused.estimate if fused is not None else math.nan,
             fused.variance if fused is not None else math.inf,
             applied,
-            self._last_sent_nm,
+            followed_nm,
         )
         if fused is not None:
             self._acc_estimate += fused.estimate
@@ -342,8 +351,13 @@ class CruiseControl:
                 accel = 0.0
             # Not clipped to the comfort limits: a driver who releases the accelerator at
             # 4 m/s² is brought down to them at the jerk limit, not by a step of acceleration.
+            self._reference_lag_s = self._powertrain_delay_s(
+                self.controller.capability(self.limits)
+            )
             self.reference.reset(
-                start, min(max(accel, -MAX_HANDOVER_ACCEL_MPS2), MAX_HANDOVER_ACCEL_MPS2)
+                start,
+                min(max(accel, -MAX_HANDOVER_ACCEL_MPS2), MAX_HANDOVER_ACCEL_MPS2),
+                self._reference_lag_s,
             )
             self._reference_from_mps = math.nan
             self._held_nm = applied if math.isfinite(applied) else 0.0
@@ -466,8 +480,9 @@ class CruiseControl:
                 limits = limits.within(
                     capability.accel_max_mps2, capability.decel_max_mps2, capability.jerk_max_mps3
                 )
+            self._reference_lag_s = self._powertrain_delay_s(capability)
             reference = self.reference.plan(
-                set_speed, self.controller.horizon, self._period_s, limits
+                set_speed, self.controller.horizon, self._period_s, limits, self._reference_lag_s
             )
         last_request = self._last_sent_nm
         if not math.isfinite(last_request):
@@ -511,9 +526,17 @@ class CruiseControl:
         if self._governed:
             self.governed_periods += 1
         else:
-            self.reference.advance(set_speed, self._period_s, limits)
+            self.reference.advance(set_speed, self._period_s, limits, self._reference_lag_s)
         self._reference_ticks = 0
         return True
+
+    def _powertrain_delay_s(self, capability: Capability | None) -> float:
+        """The delay the reference follows through (s): the identified powertrain's, when the
+        configuration asks for it and the controller knows one."""
+        if capability is None or not self.config.reference.follow_powertrain_lag:
+            return 0.0
+        delay = capability.delay_s
+        return min(delay, MAX_REFERENCE_DELAY_S) if math.isfinite(delay) and delay > 0.0 else 0.0
 
     def _reference_now(self) -> float:
         """The reference at this tick: between the period's start and end value, on a line.

@@ -44,11 +44,15 @@ class Capability:
         accel_max_mps2: largest acceleration at the torque limit, m/s² (≥ 0).
         decel_max_mps2: largest deceleration at the braking limit, m/s² (≥ 0).
         jerk_max_mps3: largest change of acceleration the rate limit allows, m/s³ (> 0).
+        delay_s: how long the car's acceleration takes to follow the request, s (≥ 0): the
+            powertrain's identified lag plus dead time. The reference the car is asked to
+            follow goes through a lag of this length (:class:`rpic_can.reference.ReferenceShaper`).
     """
 
     accel_max_mps2: float
     decel_max_mps2: float
     jerk_max_mps3: float
+    delay_s: float = 0.0
 
 
 @dataclass(frozen=True)

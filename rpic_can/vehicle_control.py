@@ -244,6 +244,7 @@ class VehicleCruiseController:
             accel_max_mps2=max(0.0, margin * (g * limits.torque_max_nm - load)),
             decel_max_mps2=max(0.0, margin * (load - g * limits.torque_min_nm)),
             jerk_max_mps3=margin * lead_share * g * limits.rate_limit_nm_per_s,
+            delay_s=delay_s,
         )
 
     def control_period(self, period: PeriodInput) -> Plan | None:

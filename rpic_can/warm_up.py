@@ -12,9 +12,10 @@ the reference's limits unrun.
 
 :func:`synthetic_drive` encodes the input frames of a made-up drive with the codec, feeds them to
 a receiver and hands each tick's snapshot to ``step``, closing the loop through a point-mass car
-with a lagging powertrain. The drive covers standby, engagement, a step up and a step down that
-saturate the plan, a lying wheel, the brake and a resume, a set speed above the limit, a cancel
-and a resume, and the cruise command going stale (a fault). ``step`` is run on scratch objects
+with a lagging powertrain. The drive covers standby, engagement, a step up (a hill, a powertrain
+that cannot deliver at first) and a step down that saturate the plan, a lying wheel, the brake
+and a resume, a set speed above the limit, a cancel and a resume, and the cruise command going
+stale (a fault). ``step`` is run on scratch objects
 (:meth:`CruiseControl.warm_up`), so the service's own state is untouched.
 
 Pure: no clock, no bus, no I/O; frames carry the drive's own times.
@@ -34,9 +35,14 @@ __all__ = ["DRIVE_S", "synthetic_drive"]
 DRIVE_S = 14.0
 """Length of the made-up drive, s of its own time (1400 ticks at 100 Hz)."""
 
-_GAIN = 1.0 / (1500.0 * 0.3)  # a 1500 kg car on 0.3 m wheels: m/s² per N·m
+_GAIN = 1.0 / (2500.0 * 0.38)  # a 2500 kg car on 0.38 m wheels: m/s² per N·m
 _LAG_S = 0.3  # the powertrain's time constant
 _LIAR_BIAS_MPS = 3.0
+# For the first part of the step up the powertrain applies at most this: the car falls behind
+# the reference; catching up on the hill then asks for more than the torque limit, and the plan
+# meets its upper bounds (a car that delivers what the plan expects rarely makes it).
+_WEAK_POWERTRAIN_NM = 500.0
+_HILL = 0.8  # m/s²: an 8 % grade
 
 
 @dataclass(frozen=True)
@@ -46,6 +52,8 @@ class _Driver:
     command: CruiseCommand
     wheel_lies: bool = False
     cruise_silent: bool = False
+    torque_cap_nm: float = math.inf  # the powertrain delivers no more than this
+    hill_mps2: float = 0.0  # road load of a hill, m/s²
 
 
 def _driver(t_s: float) -> _Driver:
@@ -55,8 +63,10 @@ def _driver(t_s: float) -> _Driver:
         return _Driver(CruiseCommand(10.0, engage=True))
     if t_s < 3.5:
         return _Driver(CruiseCommand(10.0))
-    if t_s < 6.5:
-        return _Driver(CruiseCommand(16.0))  # a step up: the plan rises against its bounds
+    if t_s < 5.0:  # a step up a hill on a powertrain that cannot deliver: the car falls behind
+        return _Driver(CruiseCommand(16.0), torque_cap_nm=_WEAK_POWERTRAIN_NM, hill_mps2=_HILL)
+    if t_s < 6.5:  # then it can, and catching up takes more than the torque limit
+        return _Driver(CruiseCommand(16.0), hill_mps2=_HILL)
     if t_s < 9.0:  # a step down, then a wheel that lies
         return _Driver(CruiseCommand(4.0), wheel_lies=t_s >= 8.0)
     if t_s < 9.5:
@@ -145,7 +155,8 @@ def synthetic_drive(
                 counters[name] = (counters[name] + 1) % COUNTER_MODULUS
         torque_nm, active = step(receiver.evaluate(now))
         target = torque_nm if active else driver_nm
-        target = min(max(target, limit[0]), limit[1])
+        target = min(max(target, limit[0]), limit[1], d.torque_cap_nm)
         applied += lag * (target - applied)
-        speed = max(0.0, speed + tick_s * (_GAIN * applied - 0.15 - 4e-4 * speed * speed))
+        load = 0.15 + 4e-4 * speed * speed + d.hill_mps2
+        speed = max(0.0, speed + tick_s * (_GAIN * applied - load))
     return ticks
