@@ -25,6 +25,8 @@ simulator and the tests all drive this same class.
 from __future__ import annotations
 
 import math
+from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -146,6 +148,25 @@ def gate_config(config: ServiceConfig) -> GateConfig:
     )
 
 
+ACCEL_FIT_S = 0.5
+"""The car's acceleration at engagement is the least-squares slope of the fused speed's period
+means over this long, s. From two means it was the difference of two noisy samples: at 10 Hz
+(one tick a period) ≈ 0.4 m/s² of noise, which the reference then started with."""
+
+
+def slope_per_s(values: Sequence[float], step_s: float) -> float:
+    """Least-squares slope of ``values`` sampled every ``step_s`` s, per s (NaN if fewer than
+    two)."""
+    n = len(values)
+    if n < 2:
+        return math.nan
+    mid = (n - 1) / 2.0
+    mean = sum(values) / n
+    num = sum((i - mid) * (v - mean) for i, v in enumerate(values))
+    den = sum((i - mid) ** 2 for i in range(n))
+    return num / den / step_s
+
+
 MAX_REFERENCE_DELAY_S = 1.0
 """Longest powertrain delay the reference follows through, s: beyond any car's (0.1–0.8 s in
 the fleet), so an identification gone wrong cannot hold the reference back for long."""
@@ -237,7 +258,10 @@ class CruiseControl:
         self._last_sent_nm = math.nan
         self._governed = False
         self.governed_periods = 0
-        self._last_period_mps = math.nan
+        # The last period means of the fused speed (a gap restarts it): the car's acceleration.
+        self._period_means: deque[float] = deque(
+            maxlen=max(2, round(ACCEL_FIT_S / config.loop.control_period_s) + 1)
+        )
         self._measured_accel_mps2 = math.nan
         self._reference_from_mps = math.nan
         self._reference_ticks = 0
@@ -343,8 +367,9 @@ class CruiseControl:
         if gate.state is not state_before and gate.state is GateState.ENGAGED:
             # Entering control: the reference starts at the measured speed and the request
             # continues from the applied torque until the next design.
-            # It starts with the car's acceleration (from the last two period means), so that
-            # taking over from a driver who is accelerating or braking is jerk-limited too.
+            # It starts with the car's acceleration (the slope of the last ACCEL_FIT_S of period
+            # means), so that taking over from a driver who is accelerating or braking is
+            # jerk-limited too.
             start = fused.estimate if fused is not None else self.reference.speed_mps
             accel = self._measured_accel_mps2
             if not math.isfinite(accel):
@@ -459,8 +484,11 @@ class CruiseControl:
         applied_mean = self._acc_applied / self._acc_applied_n if self._acc_applied_n else math.nan
         self._acc_estimate = self._acc_variance = self._acc_applied = 0.0
         self._acc_fused = self._acc_applied_n = 0
-        self._measured_accel_mps2 = (estimate - self._last_period_mps) / self._period_s
-        self._last_period_mps = estimate
+        if math.isfinite(estimate):
+            self._period_means.append(estimate)
+        else:
+            self._period_means.clear()
+        self._measured_accel_mps2 = slope_per_s(self._period_means, self._period_s)
         engaged = self.gate.state is GateState.ENGAGED
         if not engaged and math.isfinite(estimate):
             self.reference.reset(estimate)

@@ -265,3 +265,21 @@ def test_warm_up_leaves_the_decisions_unchanged() -> None:
         ecu.on_frame(request_id, data, now)
         ecu.advance(TICK)
     assert a.state is GateState.ENGAGED and a.controller_status is ControlStatus.DESIGNED
+
+
+def test_the_acceleration_taken_over_is_a_fit_not_a_difference_of_two_noisy_means() -> None:
+    from rpic_can.cruise import slope_per_s
+
+    rng = np.random.default_rng(0)
+    # A car at 1.5 m/s², its period means (0.1 s) with 0.03 m/s of noise each.
+    means = [10.0 + 1.5 * 0.1 * i + rng.normal(0.0, 0.03) for i in range(6)]
+    assert slope_per_s(means, 0.1) == pytest.approx(1.5, abs=0.25)
+    assert slope_per_s([1.0, 2.0], 0.5) == pytest.approx(2.0)
+    assert math.isnan(slope_per_s([1.0], 0.1))
+    # Over many cars the fit's spread is a fifth of the two-point difference's.
+    fits, pairs = [], []
+    for _ in range(2000):
+        noisy = [rng.normal(0.0, 0.03) for _ in range(6)]
+        fits.append(slope_per_s(noisy, 0.1))
+        pairs.append((noisy[-1] - noisy[-2]) / 0.1)
+    assert np.std(fits) < 0.25 * np.std(pairs)
