@@ -168,6 +168,15 @@ class FusionConfig(Section):
         None, ge=0, description="sensors that may lie; None: the most the count allows"
     )
     significance: float = Field(0.01, gt=0, lt=1, description="chi2 policy's test level")
+    max_age_compensation_s: float = Field(
+        0.25,
+        ge=0,
+        le=1.0,
+        description=(
+            "each speed is carried forward to the tick by its frame's age (s, at most this) "
+            "times the car's measured acceleration before fusion; 0: off"
+        ),
+    )
 
 
 class DesignConfig(Section):

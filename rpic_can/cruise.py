@@ -427,9 +427,18 @@ class CruiseControl:
 
     # ------------------------------------------------------------------ pieces
     def _fuse(self, snapshot: ReceiveSnapshot) -> tuple[list[float], FusionResult | None]:
-        """Speeds per sensor (NaN when invalid) and the fusion over the valid ones."""
+        """Speeds per sensor (NaN when invalid) and the fusion over the valid ones.
+
+        Each speed is carried forward to the tick by its frame's age (at most
+        ``fusion.max_age_compensation_s``) times the car's measured acceleration: a frame that
+        came 70 ms late while the car accelerated at 1.8 m/s² is 0.13 m/s behind, and a fusion
+        of it is too (the HIL VM's vehicle process, stalled, once made the plan jump for it).
+        A sensor's lie is not changed by it; delaying frames moves a reading by at most the
+        cap times the acceleration."""
         speeds: list[float] = []
         z, gains, stds = [], [], []
+        accel = self._measured_accel_mps2 if math.isfinite(self._measured_accel_mps2) else 0.0
+        max_age = self.config.fusion.max_age_compensation_s
         for i, name in enumerate(self._sensors):
             reading = snapshot.speeds[name]
             if not reading.valid or reading.speed_mps is None:
@@ -439,8 +448,12 @@ class CruiseControl:
             if name == "GNSS" and self.config.sensors.GNSS.use_frame_accuracy:
                 std = max(std, reading.accuracy_mps or std)
             gain = float(self._gains[i])
-            speeds.append(reading.speed_mps / gain)
-            z.append(reading.speed_mps)
+            measured = reading.speed_mps
+            if max_age > 0.0 and reading.received_s is not None:
+                age = min(max(snapshot.time_s - reading.received_s, 0.0), max_age)
+                measured += gain * accel * age
+            speeds.append(measured / gain)
+            z.append(measured)
             gains.append(gain)
             stds.append(std)
         if not z:

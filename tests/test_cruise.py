@@ -201,9 +201,7 @@ def test_the_warm_up_drive_runs_the_paths_a_drive_takes(
         results.append(cruise.tick(snapshot))
         return results[-1].command.torque_nm, results[-1].command.active
 
-    ticks = synthetic_drive(
-        codec, Receiver(codec, config.validity), config.loop.tick_s, step
-    )
+    ticks = synthetic_drive(codec, Receiver(codec, config.validity), config.loop.tick_s, step)
     assert ticks == len(results) == round(DRIVE_S * rate_hz)
     reasons = [r.transition.reason.value for r in results if r.transition is not None]
     assert reasons == [
@@ -283,3 +281,30 @@ def test_the_acceleration_taken_over_is_a_fit_not_a_difference_of_two_noisy_mean
         fits.append(slope_per_s(noisy, 0.1))
         pairs.append((noisy[-1] - noisy[-2]) / 0.1)
     assert np.std(fits) < 0.25 * np.std(pairs)
+
+
+def test_a_late_frame_is_carried_forward_by_the_cars_acceleration() -> None:
+    """A speed received 70 ms before the tick while the car accelerates at 1.8 m/s² is 0.126 m/s
+    behind: it is carried forward before fusion (at most max_age_compensation_s), or not at all
+    when that is 0."""
+    from types import SimpleNamespace
+
+    from rpic_can.cruise import CruiseControl
+    from rpic_can.validity import SpeedReading
+
+    def fused_speeds(config: ServiceConfig, ages: dict[str, float]) -> list[float]:
+        cruise = CruiseControl(config)
+        cruise._measured_accel_mps2 = 1.8
+        names = config.sensor_names
+        readings = {n: SpeedReading(n, True, 10.0, 5.0 - ages.get(n, 0.0)) for n in names}
+        speeds, fused = cruise._fuse(SimpleNamespace(time_s=5.0, speeds=readings))  # type: ignore[arg-type]
+        assert fused is not None
+        return [s * config.sensors.by_name(n).gain for s, n in zip(speeds, names, strict=True)]
+
+    on = ServiceConfig()
+    speeds = fused_speeds(on, {"FL": 0.07, "GNSS": 2.0})
+    assert speeds[0] == pytest.approx(10.0 + 1.8 * 0.07)
+    assert speeds[1:4] == pytest.approx([10.0] * 3)
+    assert speeds[4] == pytest.approx(10.0 + 1.8 * on.fusion.max_age_compensation_s)  # capped
+    off = ServiceConfig.model_validate({"fusion": {"max_age_compensation_s": 0.0}})
+    assert fused_speeds(off, {"FL": 0.07}) == pytest.approx([10.0] * 5)
