@@ -29,6 +29,9 @@ from rpic_can.codec import Codec
 
 KILL_DAEMON_AT_S = 16.0
 WATCHDOG_S = 20.0
+STARVED_SYSTEMCTL_S = 1.0
+"""A ``systemctl kill`` slower than this (s) means the VM kept systemd waiting: under one
+burner it took 2.9 s, and systemd restarted the unit 2.8..5.6 s after the kill."""
 UNIT = ROOT / "service" / "rpic-can.service"
 SERVICE = "rpic-can.service"
 
@@ -131,9 +134,17 @@ def test_sigkilled_daemon_is_restarted_by_systemd(
     assert results == ["signal killed KILL", "success exited 0"], why
     assert first_start < kill_sent < second_start < stopped_at, why
     earliest, latest = second_start - killed_at, second_start - kill_sent
-    assert latest >= 0.2 and earliest < 0.2 + 2.0, (
-        f"restart {earliest:.3f}..{latest:.3f} s after the kill\n{why}"
-    )
+    assert latest >= 0.2, f"restart {earliest:.3f}..{latest:.3f} s after the kill\n{why}"
+    # Late: if the one systemctl call that sent the kill took seconds itself, systemd (PID 1 of
+    # the sandbox) was kept waiting by the VM, and the late restart says nothing of the unit.
+    systemctl_s = killed_at - kill_sent
+    if earliest >= 0.2 + 2.0 and systemctl_s > STARVED_SYSTEMCTL_S:
+        pytest.fail(
+            f"the VM was starved: restart {earliest:.3f}..{latest:.3f} s after the kill, and "
+            f"`systemctl kill` alone took {systemctl_s:.2f} s (systemd itself was kept "
+            f"waiting); run the vcan suite on a less loaded host\n{why}"
+        )
+    assert earliest < 0.2 + 2.0, f"restart {earliest:.3f}..{latest:.3f} s after the kill\n{why}"
     latency = latest
 
     codec = Codec()
@@ -167,6 +178,6 @@ def test_sigkilled_daemon_is_restarted_by_systemd(
     dropped = [r for r in truth if killed_at + 1.0 <= r["monotonic_s"] <= after[0][0]]
     assert dropped and all(r["request_applied"] == 0.0 for r in dropped), why
     print(
-        f"restart: systemd started the new process at most {latency:.3f} s after the kill, bus gap "
-        f"{restart_gap:.1f} s"
+        f"restart: systemd started the new process at most {latency:.3f} s after the kill "
+        f"(systemctl kill took {systemctl_s:.2f} s), bus gap {restart_gap:.1f} s"
     )
