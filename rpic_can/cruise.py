@@ -48,7 +48,7 @@ from rpic_can.safety import (
     TorqueCommand,
     Transition,
 )
-from rpic_can.validity import Receiver, ReceiveSnapshot
+from rpic_can.validity import SENSOR_MESSAGES, Receiver, ReceiveSnapshot
 from rpic_can.vehicle_control import VehicleControlSettings, VehicleCruiseController
 from rpic_can.warm_up import synthetic_drive
 from rpic_can.window_cruise import WindowCruiseController
@@ -235,6 +235,9 @@ class CruiseControl:
         self._sensors = config.sensor_names
         self._gains = np.array([config.sensors.by_name(n).gain for n in self._sensors])
         self._stds = np.array([config.sensors.by_name(n).std_mps for n in self._sensors])
+        # A reading is on time while it is at most two of its message's cycle times old.
+        codec = Codec()
+        self._on_time_s = [2.0 * codec.spec(SENSOR_MESSAGES[n]).period_s for n in self._sensors]
         self._period_ticks = config.loop.ticks_per_control
         self._period_s = config.loop.control_period_s
         self.controller: CruiseController = (
@@ -429,12 +432,14 @@ class CruiseControl:
     def _fuse(self, snapshot: ReceiveSnapshot) -> tuple[list[float], FusionResult | None]:
         """Speeds per sensor (NaN when invalid) and the fusion over the valid ones.
 
-        Each speed is carried forward to the tick by its frame's age (at most
-        ``fusion.max_age_compensation_s``) times the car's measured acceleration: a frame that
-        came 70 ms late while the car accelerated at 1.8 m/s² is 0.13 m/s behind, and a fusion
-        of it is too (the HIL VM's vehicle process, stalled, once made the plan jump for it).
-        A sensor's lie is not changed by it; delaying frames moves a reading by at most the
-        cap times the acceleration."""
+        A speed whose frame is late — older than two of its message's cycle times — is carried
+        forward to the tick by the excess (at most ``fusion.max_age_compensation_s``) times the
+        car's measured acceleration: a wheel frame 70 ms old while the car accelerates at
+        1.8 m/s² is 0.13 m/s behind, and a fusion of it is too (the HIL VM's vehicle process,
+        stalled, once made the plan jump for it). Frames on time are used as they are, so a
+        decision does not hang on receive times to the microsecond (a replay from a bus log
+        has the bus's times, not the daemon's). A sensor's lie is not changed by it; delaying
+        frames moves a reading by at most the cap times the acceleration."""
         speeds: list[float] = []
         z, gains, stds = [], [], []
         accel = self._measured_accel_mps2 if math.isfinite(self._measured_accel_mps2) else 0.0
@@ -450,8 +455,9 @@ class CruiseControl:
             gain = float(self._gains[i])
             measured = reading.speed_mps
             if max_age > 0.0 and reading.received_s is not None:
-                age = min(max(snapshot.time_s - reading.received_s, 0.0), max_age)
-                measured += gain * accel * age
+                late = snapshot.time_s - reading.received_s - self._on_time_s[i]
+                if late > 0.0:
+                    measured += gain * accel * min(late, max_age)
             speeds.append(measured / gain)
             z.append(measured)
             gains.append(gain)

@@ -65,6 +65,10 @@ _WHEEL_SIGNALS: tuple[tuple[str, str, str], ...] = (
     ("RL", "WHEEL_SPEEDS_REAR", "SPEED_RL"),
     ("RR", "WHEEL_SPEEDS_REAR", "SPEED_RR"),
 )
+SENSOR_MESSAGES: dict[str, str] = {sensor: message for sensor, message, _ in _WHEEL_SIGNALS} | {
+    "GNSS": GNSS_MESSAGE
+}
+"""The message that carries each speed sensor's reading."""
 INPUT_MESSAGES: tuple[str, ...] = (
     "WHEEL_SPEEDS_FRONT",
     "WHEEL_SPEEDS_REAR",

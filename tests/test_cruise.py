@@ -284,9 +284,9 @@ def test_the_acceleration_taken_over_is_a_fit_not_a_difference_of_two_noisy_mean
 
 
 def test_a_late_frame_is_carried_forward_by_the_cars_acceleration() -> None:
-    """A speed received 70 ms before the tick while the car accelerates at 1.8 m/s² is 0.126 m/s
-    behind: it is carried forward before fusion (at most max_age_compensation_s), or not at all
-    when that is 0."""
+    """A wheel frame 70 ms old (its cycle is 10 ms) while the car accelerates at 1.8 m/s² is
+    carried forward by the 50 ms beyond two cycles before fusion (at most
+    max_age_compensation_s); frames on time are used as they are; 0 turns it off."""
     from types import SimpleNamespace
 
     from rpic_can.cruise import CruiseControl
@@ -297,14 +297,15 @@ def test_a_late_frame_is_carried_forward_by_the_cars_acceleration() -> None:
         cruise._measured_accel_mps2 = 1.8
         names = config.sensor_names
         readings = {n: SpeedReading(n, True, 10.0, 5.0 - ages.get(n, 0.0)) for n in names}
-        speeds, fused = cruise._fuse(SimpleNamespace(time_s=5.0, speeds=readings))  # type: ignore[arg-type]
+        snapshot = SimpleNamespace(time_s=5.0, speeds=readings)
+        speeds, fused = cruise._fuse(snapshot)  # type: ignore[arg-type]
         assert fused is not None
         return [s * config.sensors.by_name(n).gain for s, n in zip(speeds, names, strict=True)]
 
     on = ServiceConfig()
-    speeds = fused_speeds(on, {"FL": 0.07, "GNSS": 2.0})
-    assert speeds[0] == pytest.approx(10.0 + 1.8 * 0.07)
-    assert speeds[1:4] == pytest.approx([10.0] * 3)
+    speeds = fused_speeds(on, {"FL": 0.07, "FR": 0.015, "GNSS": 2.0})
+    assert speeds[0] == pytest.approx(10.0 + 1.8 * (0.07 - 0.02))
+    assert speeds[1:4] == pytest.approx([10.0] * 3)  # 15 ms: on time
     assert speeds[4] == pytest.approx(10.0 + 1.8 * on.fusion.max_age_compensation_s)  # capped
     off = ServiceConfig.model_validate({"fusion": {"max_age_compensation_s": 0.0}})
     assert fused_speeds(off, {"FL": 0.07}) == pytest.approx([10.0] * 5)
