@@ -59,6 +59,8 @@ SPEED_SENSORS: tuple[str, ...] = ("FL", "FR", "RL", "RR", "GNSS")
 GNSS_MESSAGE = "GNSS_SPEED"
 CRUISE_MESSAGE = "CRUISE_COMMAND"
 POWERTRAIN_MESSAGE = "POWERTRAIN_STATUS"
+YAW_MESSAGE = "YAW_RATE"
+"""Optional: without it the wheels are used uncompensated in turns; not part of ``can_valid``."""
 _WHEEL_SIGNALS: tuple[tuple[str, str, str], ...] = (
     ("FL", "WHEEL_SPEEDS_FRONT", "SPEED_FL"),
     ("FR", "WHEEL_SPEEDS_FRONT", "SPEED_FR"),
@@ -217,6 +219,7 @@ class ReceiveSnapshot:
         powertrain: latest powertrain status with its validity.
         bus_silent: no frame at all for longer than ``bus_silence_s``.
         messages: message name → :class:`MessageStatus` for every catalogue message.
+        yaw_rate: latest yaw rate (rad/s, positive left) with its validity; optional input.
     """
 
     time_s: float
@@ -225,6 +228,7 @@ class ReceiveSnapshot:
     powertrain: Latest[PowertrainStatus]
     bus_silent: bool
     messages: Mapping[str, MessageStatus]
+    yaw_rate: Latest[float] = Latest(valid=False, value=None, received_s=None, age_s=None)
 
     @property
     def n_valid_speeds(self) -> int:
@@ -460,6 +464,12 @@ class Receiver:
             pt_value = PowertrainStatus(
                 applied_torque_nm=float(pt_track.last_frame.signals["APPLIED_TORQUE"])
             )
+        yaw_track = by_name.get(YAW_MESSAGE)
+        yaw = _NO_YAW
+        if yaw_track is not None:
+            frame = yaw_track.last_frame
+            yaw_value = float(frame.signals["YAW_RATE"]) if frame is not None else None
+            yaw = _latest(statuses[YAW_MESSAGE].valid, yaw_value, yaw_track, now_s)
         return ReceiveSnapshot(
             time_s=now_s,
             speeds=MappingProxyType(speeds),
@@ -467,6 +477,7 @@ class Receiver:
             powertrain=_latest(statuses[POWERTRAIN_MESSAGE].valid, pt_value, pt_track, now_s),
             bus_silent=silent,
             messages=MappingProxyType(statuses),
+            yaw_rate=yaw,
         )
 
     def counters(self) -> ReceiveCounters:
@@ -477,6 +488,9 @@ class Receiver:
                 {t.name: MappingProxyType(dict(t.counts)) for t in self._tracks.values()}
             ),
         )
+
+
+_NO_YAW: Latest[float] = Latest(valid=False, value=None, received_s=None, age_s=None)
 
 
 def _latest(valid: bool, value: T | None, track: _Track, now_s: float) -> Latest[T]:

@@ -26,6 +26,7 @@ EXPECTED = {
     # name: (id, period_s, payload signals)
     "WHEEL_SPEEDS_FRONT": (0x0A0, 0.01, {"SPEED_FL", "SPEED_FR"}),
     "WHEEL_SPEEDS_REAR": (0x0A1, 0.01, {"SPEED_RL", "SPEED_RR"}),
+    "YAW_RATE": (0x0A2, 0.01, {"YAW_RATE"}),
     "GNSS_SPEED": (0x0B0, 0.1, {"GNSS_SPEED", "GNSS_SPEED_ACCURACY", "GNSS_FIX_QUALITY"}),
     "CRUISE_COMMAND": (
         0x0C0,
@@ -279,7 +280,7 @@ def test_truncated_and_padded_frames_are_rejected_as_length(codec: Codec, messag
     assert _reason(codec, spec.frame_id, good + b"\x00") == Reason.LENGTH
 
 
-@pytest.mark.parametrize("frame_id", [0x000, 0x0A2, 0x101, 0x7FF, 0x1FFFFFFF])
+@pytest.mark.parametrize("frame_id", [0x000, 0x0A3, 0x101, 0x7FF, 0x1FFFFFFF])
 def test_unknown_ids_are_rejected_as_unknown(codec: Codec, frame_id: int) -> None:
     with pytest.raises(FrameRejected) as info:
         codec.decode(frame_id, bytes(8))

@@ -220,7 +220,7 @@ def test_the_bus_it_opens_receives_only_the_input_frames() -> None:
     ids = {f["can_id"] for f in filters}
     own = {codec.spec(n).frame_id for n in ("TORQUE_REQUEST", "RPIC_STATUS")}
     inputs = {s.frame_id for s in codec.specs} - own
-    assert ids == inputs and len(ids) == 5
+    assert ids == inputs and len(ids) == 6  # wheels ×2, yaw rate, GNSS, cruise, powertrain
     config = parse_config(
         {"bus": {"interface": "virtual", "channel": f"filt-{time.monotonic_ns()}"}}
     )
