@@ -8,10 +8,17 @@ fixed rate; the demo runs it in a thread, the HIL tests as a process (``python -
 
 The driver follows a :class:`DriverScript`: a list of timed events (engage with a set speed,
 set-speed changes, brake, accelerator override, cancel) and road/load changes (a hill, stepped
-or ramped over a vertical curve; a heavier load) that the cruise service is never told about.
+or ramped over a vertical curve; a bend, stepped or entered along a clothoid; a heavier load)
+that the cruise service is never told about.
 Before engaging, and whenever the request is inactive, the driver drives: a human-like speed
 keeper with a slow wander, which is what the service's controller identifies the car from
 (DESIGN.md §2b).
+
+The speed sensors are honest but not ideal when the script's :class:`HonestSensors` says so
+(:mod:`sim.sensor_model`: tyre radius errors, the wheels' paths in a bend, drive and brake
+slip, GNSS latency and outages, wheel-speed quantisation). With every setting at its default
+the frames are exactly those of ideal sensors plus noise, draw for draw: the new effects draw
+only from a second generator seeded from the same seed, never from the one the noise uses.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import math
 import threading
 import time
 import tomllib
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -31,12 +39,20 @@ import can
 import numpy as np
 
 from rpic_can.codec import COUNTER_MODULUS, Codec
+from sim.sensor_model import (
+    HonestSensors,
+    draw_tyre_errors,
+    in_outage,
+    quantise,
+    sensed_wheel_speeds_mps,
+)
 from sim.vehicle_model import LongitudinalVehicle, VehicleParams
 
 __all__ = [
     "REQUEST_TIMEOUT_S",
     "DriverEvent",
     "DriverScript",
+    "HonestSensors",
     "SensorAttack",
     "SensorNoise",
     "VehicleEcu",
@@ -48,6 +64,35 @@ __all__ = [
 WHEELS = ("FL", "FR", "RL", "RR")
 REQUEST_TIMEOUT_S = 0.05
 """Default age after which the powertrain ignores a torque request (5 periods at 100 Hz)."""
+MAX_CURVATURE_PER_M = 0.2
+"""Largest |road curvature|, 1/m: a 5 m radius, a hairpin."""
+WHEEL_SPEED_MAX_MPS = 150.0
+"""Top of the wheel and GNSS speed signals' DBC range."""
+
+Ramp = tuple[float, float, float, float]
+"""A linear change under way: (from time s, from value, to value, over s)."""
+
+
+def _ramped(ramp: Ramp | None, at_s: float, last: float) -> float:
+    """The value of ``ramp`` at ``at_s`` (s), interpolated; ``last`` when there is no ramp."""
+    if ramp is None:
+        return last
+    since_s, start, end, over_s = ramp
+    fraction = min(max((at_s - since_s) / over_s, 0.0), 1.0)
+    return end if fraction >= 1.0 else start + fraction * (end - start)
+
+
+def _check_ramp_s(name: str, ramp: object, target_name: str, target: float | None) -> None:
+    """A ramp duration ``name`` checked: a finite number of s, >= 0, > 0 only with a target."""
+    if isinstance(ramp, bool) or not isinstance(ramp, int | float) or not math.isfinite(ramp):
+        raise ValueError(f"{name}: must be a finite number of seconds, got {ramp!r}")
+    if ramp < 0.0:
+        raise ValueError(f"{name}: must be >= 0 s, got {ramp}")
+    if ramp > 0.0 and target is None:
+        what = target_name.split("_")[0]  # grade_percent -> grade
+        raise ValueError(
+            f"{name}: {ramp} s given without {target_name} (a ramp needs a target {what})"
+        )
 
 
 @dataclass(frozen=True)
@@ -65,6 +110,12 @@ class DriverEvent:
             Needs ``grade_percent``.
         extra_load_kg: load added to the vehicle from now on (total, not incremental).
         driver_speed_mps: the speed the driver aims for when driving by hand.
+        curvature_per_m: the road's curvature from now on, 1/m (1/radius; positive: a left
+            bend; 0: straight), |κ| <= 0.2 (a radius of 5 m or more). The car follows the
+            road: its yaw rate is the true speed times κ.
+        curvature_ramp_s: like ``grade_ramp_s``: 0 (default) steps to ``curvature_per_m``;
+            > 0 moves linearly from the curvature at ``time_s`` to it over this many seconds
+            (a clothoid, as roads enter a bend). Needs ``curvature_per_m``.
     """
 
     time_s: float
@@ -78,41 +129,51 @@ class DriverEvent:
     grade_ramp_s: float = 0.0
     extra_load_kg: float | None = None
     driver_speed_mps: float | None = None
+    curvature_per_m: float | None = None
+    curvature_ramp_s: float = 0.0
 
     def __post_init__(self) -> None:
-        ramp = self.grade_ramp_s
-        if isinstance(ramp, bool) or not isinstance(ramp, int | float) or not math.isfinite(ramp):
-            raise ValueError(f"grade_ramp_s: must be a finite number of seconds, got {ramp!r}")
-        if ramp < 0.0:
-            raise ValueError(f"grade_ramp_s: must be >= 0 s, got {ramp}")
-        if ramp > 0.0 and self.grade_percent is None:
-            raise ValueError(
-                f"grade_ramp_s: {ramp} s given without grade_percent (a ramp needs a target grade)"
-            )
+        _check_ramp_s("grade_ramp_s", self.grade_ramp_s, "grade_percent", self.grade_percent)
+        k = self.curvature_per_m
+        if k is not None:
+            if isinstance(k, bool) or not isinstance(k, int | float) or not math.isfinite(k):
+                raise ValueError(f"curvature_per_m: must be a finite number (1/m), got {k!r}")
+            if abs(k) > MAX_CURVATURE_PER_M:
+                raise ValueError(
+                    f"curvature_per_m: {k:g} 1/m is beyond ±{MAX_CURVATURE_PER_M:g} (a radius "
+                    f"under {1.0 / MAX_CURVATURE_PER_M:g} m)"
+                )
+        _check_ramp_s("curvature_ramp_s", self.curvature_ramp_s, "curvature_per_m", k)
 
 
 @dataclass(frozen=True)
 class DriverScript:
-    """The run: initial speed, the vehicle, and the timed events."""
+    """The run: initial speed, the vehicle, the timed events, and the car's honest sensors
+    (``sensors``: ideal, the default, unless told otherwise; see :class:`HonestSensors`)."""
 
     initial_speed_mps: float = 5.0
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     events: tuple[DriverEvent, ...] = ()
     press_s: float = 0.3
+    sensors: HonestSensors = field(default_factory=HonestSensors)
 
     def __post_init__(self) -> None:
         times = [e.time_s for e in self.events]
         if times != sorted(times):
             raise ValueError("events: must be in time order")
+        if not isinstance(self.sensors, HonestSensors):
+            raise ValueError(f"sensors: must be a HonestSensors, got {self.sensors!r}")
 
 
 @dataclass(frozen=True)
 class SensorNoise:
-    """Measurement noise of the simulated sensors (1-sigma, m/s)."""
+    """Measurement noise of the simulated sensors (1-sigma): wheel and GNSS speed in m/s, the
+    yaw-rate gyro in rad/s; and the GNSS fix quality reported when there is a fix."""
 
     wheel_std_mps: float = 0.05
     gnss_std_mps: float = 0.1
     gnss_fix_quality: int = 3
+    yaw_std_rps: float = 0.002
 
 
 MAX_ATTACK_MAGNITUDE = 1000.0
@@ -182,6 +243,16 @@ class VehicleEcu:
         self.noise = noise if noise is not None else SensorNoise()
         self.attacks = attacks
         self.rng = np.random.default_rng(seed)
+        # Every draw the honest-sensor effects and the yaw gyro need comes from this second
+        # generator, so that with them off the noise draws (and frames) are those of before.
+        self._effects_rng = np.random.default_rng([seed, 1])
+        self.sensors = script.sensors
+        # each tyre's effective-radius error: sensors.tyre_error plus its drawn spread
+        self.tyre_error = draw_tyre_errors(self.sensors, self._effects_rng)
+        self._ideal_wheels = (
+            all(e == 0.0 for e in self.tyre_error) and self.sensors.slip_per_knm == 0.0
+        )
+        self._yaw_low_rps, self._yaw_high_rps, _ = self.codec.signal_range("YAW_RATE", "YAW_RATE")
         self.vehicle = LongitudinalVehicle(script.vehicle, script.initial_speed_mps)
         self.time_s = 0.0
         self.set_speed_mps = script.initial_speed_mps
@@ -195,7 +266,11 @@ class VehicleEcu:
         self._wander = 0.0
         self._grade_percent = 100.0 * math.tan(script.vehicle.grade_rad)  # the road's, %
         # (from s, from %, to %, over s) while a grade ramp is under way
-        self._grade_ramp: tuple[float, float, float, float] | None = None
+        self._grade_ramp: Ramp | None = None
+        self._curvature_per_m = 0.0  # the road's, 1/m, at the last event or ramp step
+        self._curvature_ramp: Ramp | None = None  # (from s, from 1/m, to 1/m, over s)
+        # (time s, true speed m/s) back to gnss_latency_s ago, for the lagging GNSS
+        self._speed_history: deque[tuple[float, float]] = deque([(0.0, self.vehicle.speed_mps)])
         self.applied_request = False
 
     # ---------------------------------------------------------------- inputs
@@ -246,15 +321,19 @@ class VehicleEcu:
             if e.extra_load_kg is not None:
                 params = replace(params, mass_kg=self.script.vehicle.mass_kg + e.extra_load_kg)
             self.vehicle.params = params
+            if e.curvature_per_m is not None and e.curvature_ramp_s > 0.0:
+                start = _ramped(self._curvature_ramp, e.time_s, self._curvature_per_m)
+                target = float(e.curvature_per_m)
+                self._curvature_ramp = (e.time_s, start, target, float(e.curvature_ramp_s))
+            elif e.curvature_per_m is not None:
+                self._curvature_ramp = None  # a step ends any ramp under way
+                self._curvature_per_m = float(e.curvature_per_m)
         self._follow_grade_ramp()
+        self._follow_curvature_ramp()
 
     def _ramped_grade_percent(self, at_s: float) -> float:
         """The road's grade at ``at_s`` (s), %: the ramp under way interpolated, else the last."""
-        if self._grade_ramp is None:
-            return self._grade_percent
-        since_s, start, end, over_s = self._grade_ramp
-        fraction = min(max((at_s - since_s) / over_s, 0.0), 1.0)
-        return end if fraction >= 1.0 else start + fraction * (end - start)
+        return _ramped(self._grade_ramp, at_s, self._grade_percent)
 
     def _follow_grade_ramp(self) -> None:
         """Set the vehicle's grade to the ramp's value now (held over the coming step)."""
@@ -264,6 +343,24 @@ class VehicleEcu:
         self.vehicle.params = self.vehicle.params.on_grade(self._grade_percent)
         if self._grade_percent == self._grade_ramp[2]:
             self._grade_ramp = None
+
+    def _follow_curvature_ramp(self) -> None:
+        """Move the road's curvature along the clothoid under way, to its value now."""
+        if self._curvature_ramp is None:
+            return
+        self._curvature_per_m = _ramped(self._curvature_ramp, self.time_s, self._curvature_per_m)
+        if self._curvature_per_m == self._curvature_ramp[2]:
+            self._curvature_ramp = None
+
+    @property
+    def curvature_per_m(self) -> float:
+        """The road's curvature under the car now, 1/m (positive: bending left)."""
+        return _ramped(self._curvature_ramp, self.time_s, self._curvature_per_m)
+
+    @property
+    def yaw_rate_rps(self) -> float:
+        """The car's true yaw rate now, rad/s (positive: turning left): speed × curvature."""
+        return self.vehicle.speed_mps * self.curvature_per_m
 
     def _driver_torque_nm(self) -> float:
         """A driver keeping ``driver_speed_mps`` by hand, with a slow human wander."""
@@ -289,6 +386,13 @@ class VehicleEcu:
         demand = torque if self.applied_request else self._driver_torque_nm()
         self.vehicle.advance(dt_s, demand)
         self.time_s += dt_s
+        latency_s = self.sensors.gnss_latency_s
+        if latency_s > 0.0:
+            history = self._speed_history
+            history.append((self.time_s, self.vehicle.speed_mps))
+            # keep one sample at or before (now - latency), to interpolate from
+            while len(history) >= 2 and history[1][0] <= self.time_s - latency_s:
+                history.popleft()
 
     # ---------------------------------------------------------------- sensors
     def _attacked(self, sensor: str, value: float) -> float:
@@ -305,11 +409,60 @@ class VehicleEcu:
                 value += float(self.rng.normal(0.0, a.magnitude))
             elif a.kind == "scale":
                 value *= a.magnitude
-        return min(max(value, 0.0), 150.0)
+        return min(max(value, 0.0), WHEEL_SPEED_MAX_MPS)
+
+    def _sensed_wheel_mps(self, sensor: str) -> float:
+        """What the wheel-speed sensor ``sensor`` reads before noise, m/s."""
+        speed = self.vehicle.speed_mps
+        curvature = self.curvature_per_m
+        if self._ideal_wheels and curvature == 0.0:
+            return speed  # ideal wheels, straight road: exactly the true speed, as ever
+        readings = sensed_wheel_speeds_mps(
+            speed, speed * curvature, self.vehicle.torque_nm, self.tyre_error, self.sensors
+        )
+        return readings[WHEELS.index(sensor)]
 
     def _wheel(self, sensor: str) -> float:
-        v = self.vehicle.speed_mps + float(self.rng.normal(0.0, self.noise.wheel_std_mps))
-        return round(self._attacked(sensor, max(v, 0.0)), 2)
+        v = self._sensed_wheel_mps(sensor) + float(self.rng.normal(0.0, self.noise.wheel_std_mps))
+        value = self._attacked(sensor, max(v, 0.0))
+        quantum = self.sensors.wheel_quantum_mps
+        if quantum > 0.0:
+            value = quantise(value, quantum, WHEEL_SPEED_MAX_MPS)
+        return round(value, 2)
+
+    def _gnss_truth_mps(self) -> float:
+        """The true speed ``sensors.gnss_latency_s`` ago, m/s (interpolated between ticks; the
+        oldest known before there is that much history)."""
+        if self.sensors.gnss_latency_s == 0.0:
+            return self.vehicle.speed_mps
+        at_s = self.time_s - self.sensors.gnss_latency_s
+        history = self._speed_history
+        t0, v0 = history[0]
+        if at_s <= t0 or len(history) == 1:
+            return v0
+        t1, v1 = history[1]
+        return v0 + (v1 - v0) * min((at_s - t0) / (t1 - t0), 1.0)
+
+    def _gnss(self) -> dict[str, float | int]:
+        """The GNSS frame's signals. In an outage (``sensors.gnss_outages``) the frame says
+        NO_FIX with speed 0, but the noise (and any attack's noise) is drawn all the same: the
+        random sequence, hence every other frame, does not depend on the outages."""
+        v = self._gnss_truth_mps() + float(self.rng.normal(0.0, self.noise.gnss_std_mps))
+        speed: float = round(self._attacked("GNSS", max(v, 0.0)), 2)
+        fix = self.noise.gnss_fix_quality
+        if in_outage(self.time_s, self.sensors.gnss_outages):
+            speed, fix = 0.0, 0  # NO_FIX: the speed is no measurement
+        return {
+            "GNSS_SPEED": speed,
+            "GNSS_SPEED_ACCURACY": round(self.noise.gnss_std_mps, 3),
+            "GNSS_FIX_QUALITY": fix,
+        }
+
+    def _yaw_rate(self) -> float:
+        """The gyro's reading, rad/s: true yaw rate plus noise (from the effects' generator),
+        rounded to the signal's 0.0001 rad/s and clipped to its range."""
+        w = self.yaw_rate_rps + float(self._effects_rng.normal(0.0, self.noise.yaw_std_rps))
+        return min(max(round(w, 4), self._yaw_low_rps), self._yaw_high_rps)
 
     def _signals(self, name: str) -> dict[str, float | int]:
         if name == "WHEEL_SPEEDS_FRONT":
@@ -317,12 +470,9 @@ class VehicleEcu:
         if name == "WHEEL_SPEEDS_REAR":
             return {"SPEED_RL": self._wheel("RL"), "SPEED_RR": self._wheel("RR")}
         if name == "GNSS_SPEED":
-            v = self.vehicle.speed_mps + float(self.rng.normal(0.0, self.noise.gnss_std_mps))
-            return {
-                "GNSS_SPEED": round(self._attacked("GNSS", max(v, 0.0)), 2),
-                "GNSS_SPEED_ACCURACY": round(self.noise.gnss_std_mps, 3),
-                "GNSS_FIX_QUALITY": self.noise.gnss_fix_quality,
-            }
+            return self._gnss()
+        if name == "YAW_RATE":
+            return {"YAW_RATE": self._yaw_rate()}
         if name == "CRUISE_COMMAND":
             return {
                 "SET_SPEED": round(min(max(self.set_speed_mps, 0.0), 70.0), 2),
@@ -342,6 +492,7 @@ class VehicleEcu:
         "GNSS_SPEED",
         "CRUISE_COMMAND",
         "POWERTRAIN_STATUS",
+        "YAW_RATE",  # last: the frames before it keep their order (and their noise draws)
     )
 
     def frames_due(self, skip: frozenset[str] = frozenset()) -> Iterator[can.Message]:
@@ -374,6 +525,8 @@ class VehicleEcu:
             "set_speed_mps": self.set_speed_mps,
             "grade_percent": 100.0 * math.tan(p.grade_rad),
             "mass_kg": p.mass_kg,
+            "yaw_rate_rps": self.yaw_rate_rps,
+            "curvature_per_m": self.curvature_per_m,
         }
 
 
@@ -464,20 +617,32 @@ class _EcuListener(can.Listener):
 
 
 def load_script(path: str | Path) -> DriverScript:
-    """Read a driver script from TOML: ``initial_speed_mps``, ``[vehicle]``, ``[[event]]``."""
+    """Read a driver script from TOML: ``initial_speed_mps``, ``[vehicle]``, ``[[event]]``,
+    ``[sensors]`` (the fields of :class:`HonestSensors`; arrays for its tuples)."""
     data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     return script_from_dict(data, str(path))
 
 
+def _tuples(value: Any) -> Any:
+    """TOML arrays (lists), nested ones too, as tuples; anything else as it is."""
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
 def script_from_dict(data: dict[str, Any], source: str = "<dict>") -> DriverScript:
+    """A :class:`DriverScript` from a parsed TOML table (``source`` names it in errors)."""
     try:
         vehicle = VehicleParams(**data.get("vehicle", {}))
         events = tuple(DriverEvent(**e) for e in data.get("event", []))
+        table = data.get("sensors", {})
+        if not isinstance(table, dict):
+            raise ValueError(f"sensors: must be a table, got {table!r}")
+        sensors = HonestSensors(**{k: _tuples(v) for k, v in table.items()})
         return DriverScript(
             initial_speed_mps=float(data.get("initial_speed_mps", 5.0)),
             vehicle=vehicle,
             events=events,
             press_s=float(data.get("press_s", 0.3)),
+            sensors=sensors,
         )
     except (TypeError, ValueError) as error:
         raise ValueError(f"{source}: invalid driver script: {error}") from None
