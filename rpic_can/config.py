@@ -27,6 +27,7 @@ from pydantic import (
 from rpic_can.codec import Codec
 from rpic_can.fusion import max_corrupted as fusion_max_corrupted
 from rpic_can.section import Section
+from rpic_can.sensor_compensation import CompensationConfig
 from rpic_can.telemetry_config import TelemetryConfig
 from rpic_can.validity import SPEED_SENSORS, ValidityConfig
 
@@ -57,8 +58,6 @@ class ConfigError(ValueError):
         self.errors = errors
         lines = "\n".join(f"  {path}: {reason}" for path, reason in errors)
         super().__init__(f"invalid configuration {source}:\n{lines}")
-
-
 
 
 @lru_cache(maxsize=1)
@@ -361,6 +360,7 @@ class ServiceConfig(Section):
     loop: LoopConfig = LoopConfig()
     sensors: SensorsConfig = SensorsConfig()
     fusion: FusionConfig = FusionConfig()
+    compensation: CompensationConfig = CompensationConfig()
     design: DesignConfig = DesignConfig()
     controller: ControllerConfig = ControllerConfig()
     reference: ReferenceConfig = ReferenceConfig()

@@ -48,6 +48,11 @@ from rpic_can.safety import (
     TorqueCommand,
     Transition,
 )
+from rpic_can.sensor_compensation import (
+    WHEEL_POSITIONS,
+    WheelCalibration,
+    centre_speed_mps,
+)
 from rpic_can.validity import SENSOR_MESSAGES, Receiver, ReceiveSnapshot
 from rpic_can.vehicle_control import VehicleControlSettings, VehicleCruiseController
 from rpic_can.warm_up import synthetic_drive
@@ -75,7 +80,8 @@ class TickResult:
         state, fault: the gate's state and latched fault after this tick.
         transition: the state change taken this tick, if any.
         sensors: sensor names (status-mask order).
-        speeds_mps: each sensor's reading as a speed (reading / gain), NaN when not valid.
+        speeds_mps: each sensor's reading as a speed (reading / gain) as fused, i.e. after the
+            honest-sensor compensation (docs/fusion.md); NaN when not valid.
         trusted: per sensor, trusted by the fusion this tick (False when not valid).
         estimate_mps: fused speed (NaN when no sensor is valid).
         information: ``c_Sᵀ c_S`` of the trusted sensors this tick, 1/(m/s)² (0 when none).
@@ -238,6 +244,8 @@ class CruiseControl:
         # A reading is on time while it is at most two of its message's cycle times old.
         codec = Codec()
         self._on_time_s = [2.0 * codec.spec(SENSOR_MESSAGES[n]).period_s for n in self._sensors]
+        self._wheels = tuple(n for n in self._sensors if n in WHEEL_POSITIONS)
+        self.calibration = WheelCalibration(config.compensation, self._wheels)
         self._period_ticks = config.loop.ticks_per_control
         self._period_s = config.loop.control_period_s
         self.controller: CruiseController = (
@@ -439,15 +447,35 @@ class CruiseControl:
         stalled, once made the plan jump for it). Frames on time are used as they are, so a
         decision does not hang on receive times to the microsecond (a replay from a bus log
         has the bus's times, not the daemon's). A sensor's lie is not changed by it; delaying
-        frames moves a reading by at most the cap times the acceleration."""
+        frames moves a reading by at most the cap times the acceleration.
+
+        Then the honest-sensor compensation (:mod:`rpic_can.sensor_compensation`, unless
+        ``compensation.enabled`` is false): the GNSS speed is carried forward by its latency;
+        each wheel is mapped to the centre of the rear axle with the yaw rate, divided by its
+        learnt scale and slip, and its standard deviation widened by its honest tolerance.
+        After the fusion the calibration learns from the tick. The speeds
+        returned are those fused (compensated)."""
         speeds: list[float] = []
         z, gains, stds = [], [], []
         accel = self._measured_accel_mps2 if math.isfinite(self._measured_accel_mps2) else 0.0
         max_age = self.config.fusion.max_age_compensation_s
+        comp = self.config.compensation
+        yaw = 0.0
+        if comp.enabled and snapshot.yaw_rate.valid and snapshot.yaw_rate.value is not None:
+            yaw = snapshot.yaw_rate.value
+        torque = 0.0
+        if snapshot.powertrain.valid and snapshot.powertrain.value is not None:
+            torque = snapshot.powertrain.value.applied_torque_nm
+        wheel_speeds: list[float] = []  # centre speeds before correction, for the calibration
+        wheel_noise: list[float] = []
         for i, name in enumerate(self._sensors):
             reading = snapshot.speeds[name]
+            position = WHEEL_POSITIONS.get(name)
             if not reading.valid or reading.speed_mps is None:
                 speeds.append(math.nan)
+                if position is not None:
+                    wheel_speeds.append(math.nan)
+                    wheel_noise.append(0.0)
                 continue
             std = float(self._stds[i])
             if name == "GNSS" and self.config.sensors.GNSS.use_frame_accuracy:
@@ -458,6 +486,20 @@ class CruiseControl:
                 late = snapshot.time_s - reading.received_s - self._on_time_s[i]
                 if late > 0.0:
                     measured += gain * accel * min(late, max_age)
+            if comp.enabled and position is None and comp.gnss_latency_s > 0.0:
+                measured += gain * accel * comp.gnss_latency_s
+            if comp.enabled and position is not None:
+                w = len(wheel_speeds)
+                centre = centre_speed_mps(
+                    position, measured / gain, yaw, comp.track_width_m, comp.wheelbase_m
+                )
+                speed = centre / self.calibration.correction(w, torque)
+                noise = std / gain
+                tolerance = self.calibration.tolerance(w) * abs(speed)
+                wheel_speeds.append(centre)
+                wheel_noise.append(noise)
+                measured = speed * gain
+                std = gain * math.sqrt(noise * noise + tolerance * tolerance)
             speeds.append(measured / gain)
             z.append(measured)
             gains.append(gain)
@@ -475,6 +517,20 @@ class CruiseControl:
             policy=self.config.fusion.policy,
             significance=self.config.fusion.significance,
         )
+        if comp.enabled and self._wheels:
+            trusted = self._expand(tuple(bool(t) for t in fused.mask), speeds)
+            wheel_trusted = [
+                t for t, n in zip(trusted, self._sensors, strict=True) if n in WHEEL_POSITIONS
+            ]
+            self.calibration.update(
+                wheel_speeds,
+                wheel_noise,
+                fused.estimate,
+                wheel_trusted,
+                torque,
+                self.config.loop.tick_s,
+                accel,
+            )
         return speeds, fused
 
     @staticmethod

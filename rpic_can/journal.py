@@ -188,6 +188,9 @@ class JournalHeader:
         started_monotonic_s: the monotonic clock at that moment (s).
         config: the full effective configuration, as a JSON document (non-finite floats as
             the strings ``"Infinity"``/``"-Infinity"``/``"NaN"``).
+        calibration: the wheel calibration the run started from (restored from an earlier
+            run, ``compensation.state_path``), or None: it started uncalibrated. A replay
+            starts from it. (Optional: journals without it are read as None.)
     """
 
     run_id: str
@@ -200,6 +203,7 @@ class JournalHeader:
     started_monotonic_s: float
     config: Mapping[str, Any]
     version: int = VERSION
+    calibration: Mapping[str, Any] | None = None
 
 
 Body = TickEntry | FinalEntry | EndEntry
@@ -293,6 +297,8 @@ def encode_record(record: Record) -> bytes:
             "started_monotonic_s": record.started_monotonic_s,
             "config": json_safe(dict(record.config)),
         }
+        if record.calibration is not None:
+            obj["calibration"] = json_safe(dict(record.calibration))
     elif isinstance(record, FinalEntry):
         obj = {
             "type": "final",
@@ -792,6 +798,11 @@ def _parse_header(obj: Mapping[str, Any], where: str) -> JournalHeader:
     if first_k is not None and (isinstance(first_k, bool) or not isinstance(first_k, int)):
         raise JournalError(f"{where}: first_k: expected an int or null, got {first_k!r:.40}")
     environment = _get(obj, "environment", dict, where)
+    calibration = obj.get("calibration")
+    if calibration is not None and not isinstance(calibration, dict):
+        raise JournalError(
+            f"{where}: calibration: expected an object or absent, got {calibration!r:.40}"
+        )
     return JournalHeader(
         run_id=_get(obj, "run_id", str, where),
         segment=_get(obj, "segment", int, where),
@@ -803,6 +814,7 @@ def _parse_header(obj: Mapping[str, Any], where: str) -> JournalHeader:
         started_monotonic_s=_float(obj, "started_monotonic_s", where),
         config=_get(obj, "config", dict, where),
         version=version,
+        calibration=calibration,
     )
 
 

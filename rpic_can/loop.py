@@ -26,10 +26,10 @@ touched here, and a journal of :class:`TickInput` s plus the send results replay
 from __future__ import annotations
 
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import Final, Literal
+from typing import Any, Final, Literal
 
 from rpic_can import __version__
 from rpic_can.codec import COUNTER_MODULUS, Codec, default_dbc_path
@@ -306,9 +306,14 @@ class ControlLoop:
 
 
 # ---------------------------------------------------------------------------------- journal
-def journal_header(config: ServiceConfig, started_monotonic_s: float) -> JournalHeader:
+def journal_header(
+    config: ServiceConfig,
+    started_monotonic_s: float,
+    calibration: Mapping[str, Any] | None = None,
+) -> JournalHeader:
     """The tick journal's header for a run starting now (``started_monotonic_s`` on the loop's
-    clock): a fresh run id, this process's versions, the packaged DBC's hash, the config."""
+    clock): a fresh run id, this process's versions, the packaged DBC's hash, the config, and
+    the wheel calibration the run starts from (None: uncalibrated)."""
     return JournalHeader(
         run_id=uuid.uuid4().hex,
         segment=0,
@@ -319,6 +324,7 @@ def journal_header(config: ServiceConfig, started_monotonic_s: float) -> Journal
         started_utc=datetime.now(UTC).isoformat(timespec="milliseconds"),
         started_monotonic_s=started_monotonic_s,
         config=config.model_dump(mode="json"),
+        calibration=calibration,
     )
 
 

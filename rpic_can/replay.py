@@ -424,6 +424,12 @@ def replay_journal(journal: Journal, config: ServiceConfig | None = None) -> Rep
         notes.append("the daemon used a different DBC: frames may decode and encode differently")
     summary = ReplaySummary("journal", exact, notes)
     engine = _Engine(config)
+    if header.calibration is not None:
+        try:
+            engine.loop.cruise.calibration.restore(header.calibration)
+            notes.append("wheel calibration restored from the journal's header")
+        except ValueError as error:
+            notes.append(f"the header's wheel calibration is not usable ({error}): uncalibrated")
     return Replay(
         _journal_ticks(journal, engine, summary),
         summary,

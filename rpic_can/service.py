@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 import can
 
+from rpic_can.calibration_store import load_state, move_aside, save_state
 from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
 from rpic_can.cruise import CruiseControl, TickResult, request_signals
@@ -277,6 +278,13 @@ class CruiseService:
         self.clock = clock
         self.notify = notifier if notifier is not None else Notifier()
         self.loop = ControlLoop(config, self._transmit)
+        self._calibration_saved_s = -math.inf
+        self._calibration_saver: threading.Thread | None = None
+        self._calibration_save_failed = False
+        self._restore_calibration()
+        self._starting_calibration = (
+            self.cruise.calibration.state() if self._calibration_restored else None
+        )
         # Telemetry never keeps the controller from starting: a sink that cannot be opened is
         # logged and left out (Telemetry.disabled_sinks), the others go on.
         self.telemetry = (
@@ -376,6 +384,8 @@ class CruiseService:
                 cpu0, wall0 = time.thread_time(), time.perf_counter()
                 out = self._tick(now, now - deadline)
                 self.stats.jitter_s.append(out.lateness_s)
+                if now - self._calibration_saved_s >= self.config.compensation.state_save_s:
+                    self._save_calibration_in_background(now)
                 if watchdog_s is not None and now >= next_watchdog:
                     self.notify.watchdog()
                     next_watchdog = now + watchdog_s
@@ -399,7 +409,7 @@ class CruiseService:
         try:
             writer = JournalWriter(
                 j.path,
-                journal_header(self.config, self.clock()),
+                journal_header(self.config, self.clock(), self._starting_calibration),
                 max_bytes=j.max_bytes,
                 flush_interval_s=j.flush_interval_s,
             )
@@ -480,8 +490,76 @@ class CruiseService:
                 return now
             time.sleep(min(remaining, 0.05))
 
+    # ------------------------------------------------------------------ wheel calibration
+    def _restore_calibration(self) -> None:
+        """Continue from the calibration an earlier run learnt (``compensation.state_path``);
+        an unusable file is moved aside to ``PATH.bad`` and the car starts uncalibrated."""
+        self._calibration_restored = False
+        c = self.config.compensation
+        path = c.state_path
+        if path is None or not c.enabled:
+            return
+        calibration = self.cruise.calibration
+        try:
+            state = load_state(path)
+            if state is None:
+                log.info("wheel calibration: none at %s yet; learning from scratch", path)
+                return
+            calibration.restore(state)
+            self._calibration_restored = True
+        except ValueError as error:
+            bad = move_aside(path)
+            log.warning(
+                "wheel calibration: %s: %s; %s, learning from scratch",
+                path,
+                error,
+                f"moved to {bad}" if bad is not None else "left in place",
+            )
+            return
+        scales = ", ".join(
+            f"{w} {s:.4f}" for w, s in zip(calibration.wheels, calibration.scales, strict=True)
+        )
+        log.info("wheel calibration: restored from %s (scales %s)", path, scales)
+
+    def _save_calibration(self, state: dict[str, object]) -> None:
+        path = self.config.compensation.state_path
+        if path is None:
+            return
+        try:
+            save_state(path, state)
+        except OSError as error:
+            if not self._calibration_save_failed:  # once per episode, not once a minute
+                log.warning("wheel calibration: cannot be saved to %s (%s)", path, error)
+            self._calibration_save_failed = True
+            return
+        if self._calibration_save_failed:
+            log.info("wheel calibration: saved to %s again", path)
+        self._calibration_save_failed = False
+
+    def _save_calibration_in_background(self, now_s: float) -> None:
+        """Every ``state_save_s``: the state is copied on the loop's thread, written off it."""
+        c = self.config.compensation
+        self._calibration_saved_s = now_s
+        if c.state_path is None or not c.enabled:
+            return
+        saver = self._calibration_saver
+        if saver is not None and saver.is_alive():
+            return  # the last write is still under way (a slow disk): skip this one
+        self._calibration_saver = threading.Thread(
+            target=self._save_calibration,
+            args=(self.cruise.calibration.state(),),
+            name="calibration-save",
+            daemon=True,
+        )
+        self._calibration_saver.start()
+
     def _shutdown(self, why: str) -> None:
         self.notify.stopping(f"{why}; {self._status_text}")
+        saver = self._calibration_saver
+        if saver is not None:
+            saver.join(5.0)
+        if self.config.compensation.state_path is not None and self.config.compensation.enabled:
+            self._save_calibration(self.cruise.calibration.state())
         if self.journal is not None:
             self.journal.close(reason=why, ticks=self.stats.ticks, overruns=self.stats.overruns)
         if self._notifier is not None:

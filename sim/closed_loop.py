@@ -15,9 +15,10 @@ journal that ``rpic-can replay --check`` reproduces exactly.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from rpic_can.config import ServiceConfig
 from rpic_can.cruise import TickResult
@@ -57,6 +58,8 @@ def simulate(
     controller: CruiseController | None = None,
     stall_s: Callable[[float], float] | None = None,
     journal: Path | None = None,
+    on_loop: Callable[[ControlLoop], None] | None = None,
+    calibration: Mapping[str, Any] | None = None,
 ) -> list[SimulatedTick]:
     """Run ``duration_s`` simulated seconds at the configured tick rate.
 
@@ -69,6 +72,10 @@ def simulate(
             Ticks whose deadlines pass during a stall are skipped, as in the daemon.
         journal: write the run as a tick journal at this path (a tick per loop tick, the
             final inactive request, a clean end), as the daemon would.
+        on_loop: called once with the loop before the first tick (to look at its state after
+            the run, e.g. the wheel calibration ``loop.cruise.calibration``).
+        calibration: a wheel calibration to start from (``WheelCalibration.state()`` of an
+            earlier run), as the daemon restores it from ``compensation.state_path``.
 
     Returns:
         One :class:`SimulatedTick` per tick the loop ran (a tick per deadline unless stalled).
@@ -81,7 +88,11 @@ def simulate(
         return None
 
     loop = ControlLoop(config, to_ecu, controller=controller)
-    writer = _open_journal(journal, config)
+    if calibration is not None:
+        loop.cruise.calibration.restore(calibration)
+    if on_loop is not None:
+        on_loop(loop)
+    writer = _open_journal(journal, config, calibration)
     tick_s = config.loop.tick_s
     deadlines = round(duration_s / tick_s)
     pending: list[Frame] = []
@@ -123,10 +134,13 @@ def simulate(
     return out
 
 
-def _open_journal(path: Path | None, config: ServiceConfig) -> JournalWriter | None:
+def _open_journal(
+    path: Path | None, config: ServiceConfig, calibration: Mapping[str, Any] | None = None
+) -> JournalWriter | None:
     if path is None:
         return None
-    writer = JournalWriter(Path(path), journal_header(config, 0.0), max_bytes=1 << 40)
+    header = journal_header(config, 0.0, calibration)
+    writer = JournalWriter(Path(path), header, max_bytes=1 << 40)
     if not writer.open():
         raise OSError(f"journal {path}: cannot be opened for writing (see the log)")
     return writer

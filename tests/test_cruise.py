@@ -290,14 +290,17 @@ def test_a_late_frame_is_carried_forward_by_the_cars_acceleration() -> None:
     from types import SimpleNamespace
 
     from rpic_can.cruise import CruiseControl
-    from rpic_can.validity import SpeedReading
+    from rpic_can.validity import Latest, SpeedReading
 
     def fused_speeds(config: ServiceConfig, ages: dict[str, float]) -> list[float]:
         cruise = CruiseControl(config)
         cruise._measured_accel_mps2 = 1.8
         names = config.sensor_names
         readings = {n: SpeedReading(n, True, 10.0, 5.0 - ages.get(n, 0.0)) for n in names}
-        snapshot = SimpleNamespace(time_s=5.0, speeds=readings)
+        unknown: Latest[object] = Latest(False, None, None, None)
+        snapshot = SimpleNamespace(
+            time_s=5.0, speeds=readings, yaw_rate=unknown, powertrain=unknown
+        )
         speeds, fused = cruise._fuse(snapshot)  # type: ignore[arg-type]
         assert fused is not None
         return [s * config.sensors.by_name(n).gain for s, n in zip(speeds, names, strict=True)]
