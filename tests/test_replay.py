@@ -471,8 +471,14 @@ def test_a_status_of_the_fault_the_replay_just_left_does_not_put_it_back(
     replayed = replay_bus_log(read_bus_log(edited), drive.config, "markers").run()
     k = sum(frame(line)[0] == REQUEST_ID for line in lines[:engaged_at])  # its markers tick
     assert replayed[k].state is GateState.ENGAGED and replayed[k].logged_active
-    assert [t.state for t in replayed[k : k + 100]] == [t.state for t in original[k : k + 100]]
-    assert all(not t.forced for t in replayed[k : k + 100])
+    # 100 ticks after the re-engagement, but not into the drive's next event: the sends it
+    # fails on purpose (BUS_FAULT forced). The recording is real time, so where that falls
+    # moves with the machine: from tick 650 here (112 after k), from 598 in a fresh clone's
+    # CI run, whose window of 100 then reached into it and failed.
+    end = min(k + 100, drive.fail_sends_ticks.start)
+    assert end - k >= 50, (k, drive.fail_sends_ticks)
+    assert [t.state for t in replayed[k:end]] == [t.state for t in original[k:end]]
+    assert all(not t.forced for t in replayed[k:end])
 
 
 def test_a_bus_log_cut_mid_line_is_read_up_to_that_line(tmp_path: Path, drive: Drive) -> None:
