@@ -20,7 +20,15 @@ from sim.ecu import DriverEvent
 from sim.fleet import Car, Drive, fleet_config, fleet_drive
 from sim.sensor_model import HonestSensors
 
-__all__ = ["CURVE_RADIUS_M", "GNSS_LATENCY_S", "HONEST_CAUSES", "honest_config", "honest_drive"]
+__all__ = [
+    "CURVE_RADIUS_M",
+    "GNSS_LATENCY_S",
+    "HONEST_CAUSES",
+    "TUNNEL_S",
+    "detection_delay_s",
+    "honest_config",
+    "honest_drive",
+]
 
 CURVE_RADIUS_M = 50.0
 GNSS_LATENCY_S = 0.2
