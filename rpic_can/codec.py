@@ -151,6 +151,14 @@ class _RawSignal:
     offset: float
     is_integer: bool
     choices: frozenset[int] | None
+    start: int
+    """First bit of a little-endian signal (cantools' numbering), or -1 for any other layout."""
+    length: int
+    signed: bool
+    conversion: Any  # cantools' conversion of the signal (its own scaled-to-raw rule)
+    minimum: float | None
+    maximum: float | None
+    """The DBC's physical range, widened by cantools' strict tolerance (1e-6 of the scale)."""
 
 
 @dataclass(frozen=True)
@@ -158,6 +166,10 @@ class _Entry:
     spec: MessageSpec
     message: Any  # cantools.database.can.Message (untyped library)
     signals: tuple[_RawSignal, ...]
+    packed: bool
+    """Every signal is a little-endian integer field: frames are packed and unpacked here with
+    integer shifts, bit for bit what cantools' bitstruct path gives (tests/test_codec.py checks
+    it on random payloads), at a fraction of its cost on the loop's every frame."""
 
 
 def default_dbc_path() -> Path:
@@ -202,6 +214,45 @@ def _raw_bounds(signal: Any, message_name: str) -> tuple[int, int]:
     if lo > hi:
         raise ValueError(f"dbc: signal {signal.name!r} of {message_name!r} has an empty range")
     return lo, hi
+
+
+def _packable(signal: Any) -> bool:
+    """Whether the codec's integer packing covers ``signal`` (else cantools packs the message)."""
+    return bool(
+        signal.byte_order == "little_endian"
+        and not signal.is_float
+        and not signal.is_multiplexer
+        and signal.multiplexer_ids is None
+    )
+
+
+def _pack(entry: _Entry, data: Mapping[str, SignalValue], counter: int) -> bytes | None:
+    """The payload (CRC byte 0) of a packed message, or None where cantools must decide: a
+    choice name, a value outside the DBC's range or a raw value outside its field (cantools
+    then encodes it, or raises its own error, exactly as without this path)."""
+    word = counter << 8
+    for signal in entry.signals:
+        value = data[signal.name]
+        if isinstance(value, str):
+            return None
+        raw = signal.conversion.numeric_scaled_to_raw(value)
+        in_table = signal.conversion.choices and raw in signal.conversion.choices
+        if not in_table and (
+            (signal.minimum is not None and value < signal.minimum)
+            or (signal.maximum is not None and value > signal.maximum)
+        ):
+            return None
+        if not isinstance(raw, int):
+            return None
+        half = 1 << (signal.length - 1)
+        if signal.signed:
+            if not -half <= raw < half:
+                return None
+            raw &= (1 << signal.length) - 1
+        elif not 0 <= raw < 2 * half:
+            return None
+        word |= raw << signal.start
+    return word.to_bytes(entry.spec.length, "little")
 
 
 def _check_e2e_layout(message: Any) -> None:
@@ -262,6 +313,7 @@ class Codec:
                 raw_min, raw_max = _raw_bounds(signal, message.name)
                 scale = float(signal.scale)
                 offset = float(signal.offset)
+                tolerance = abs(float(signal.conversion.scale)) * 1e-6
                 raw_signals.append(
                     _RawSignal(
                         name=signal.name,
@@ -273,6 +325,16 @@ class Codec:
                         choices=frozenset(int(k) for k in signal.choices)
                         if signal.choices
                         else None,
+                        start=int(signal.start) if _packable(signal) else -1,
+                        length=int(signal.length),
+                        signed=bool(signal.is_signed),
+                        conversion=signal.conversion,
+                        minimum=None
+                        if signal.minimum is None
+                        else float(signal.minimum) - tolerance,
+                        maximum=None
+                        if signal.maximum is None
+                        else float(signal.maximum) + tolerance,
                     )
                 )
             spec = MessageSpec(
@@ -283,7 +345,12 @@ class Codec:
                 data_id=data_id,
                 signals=tuple(s.name for s in raw_signals),
             )
-            entry = _Entry(spec=spec, message=message, signals=tuple(raw_signals))
+            entry = _Entry(
+                spec=spec,
+                message=message,
+                signals=tuple(raw_signals),
+                packed=all(r.start >= 0 for r in raw_signals),
+            )
             by_id[spec.frame_id] = entry
             by_name[spec.name] = entry
         self._by_id = by_id
@@ -385,12 +452,22 @@ class Codec:
                     f"{message_name}.{name}: expected a number, got {type(value).__name__}"
                 )
             data[name] = int(value) if isinstance(value, bool) else value
+        packed = _pack(entry, data, counter) if entry.packed else None
+        payload = bytearray(packed) if packed is not None else self._cantools_encode(entry, data)
+        table = self._table
+        crc = CRC8_H2F_INIT
+        for byte in payload[1:]:
+            crc = table[crc ^ byte]
+        payload[0] = table[crc ^ entry.spec.data_id] ^ CRC8_H2F_XOR_OUT  # e2e_crc, inline
+        return bytes(payload)
+
+    @staticmethod
+    def _cantools_encode(entry: _Entry, data: Mapping[str, SignalValue]) -> bytearray:
+        message_name = entry.spec.name
         try:
-            payload = bytearray(entry.message.encode(data, scaling=True, strict=True))
+            return bytearray(entry.message.encode(data, scaling=True, strict=True))
         except (cantools.database.EncodeError, KeyError, ValueError, TypeError) as error:
             raise EncodeError(f"{message_name}: cannot encode: {error}") from error
-        payload[0] = e2e_crc(memoryview(payload)[1:], entry.spec.data_id)
-        return bytes(payload)
 
     def encode_message(
         self,
@@ -450,8 +527,29 @@ class Codec:
             raise FrameRejected(
                 Reason.CRC, arbitration_id, spec.name, f"CRC 0x{payload[0]:02X} does not match"
             )
-        raw = entry.message.decode(payload, decode_choices=False, scaling=False)
         values: dict[str, int | float] = {}
+        if entry.packed:
+            word = int.from_bytes(payload, "little")
+            counter = (word >> 8) & 0xF
+            for signal in entry.signals:
+                value = (word >> signal.start) & ((1 << signal.length) - 1)
+                if signal.signed and value >> (signal.length - 1):
+                    value -= 1 << signal.length
+                if not signal.raw_min <= value <= signal.raw_max or (
+                    signal.choices is not None and value not in signal.choices
+                ):
+                    raise FrameRejected(
+                        Reason.RANGE,
+                        arbitration_id,
+                        spec.name,
+                        f"signal {signal.name} raw value {value} outside its range or enum",
+                        counter=counter,
+                    )
+                values[signal.name] = (
+                    value if signal.is_integer else value * signal.scale + signal.offset
+                )
+            return DecodedFrame(spec.name, arbitration_id, counter, values)
+        raw = entry.message.decode(payload, decode_choices=False, scaling=False)
         for signal in entry.signals:
             value = int(raw[signal.name])
             if not signal.raw_min <= value <= signal.raw_max or (

@@ -245,6 +245,16 @@ class CruiseControl:
         codec = Codec()
         self._on_time_s = [2.0 * codec.spec(SENSOR_MESSAGES[n]).period_s for n in self._sensors]
         self._wheels = tuple(n for n in self._sensors if n in WHEEL_POSITIONS)
+        # Per sensor, as plain floats for the tick (read once here, not on every tick).
+        self._gain_list = [float(g) for g in self._gains]
+        self._std_list = [float(s) for s in self._stds]
+        self._positions = [WHEEL_POSITIONS.get(n) for n in self._sensors]
+        self._frame_accuracy_index = (
+            self._sensors.index("GNSS")
+            if "GNSS" in self._sensors and config.sensors.GNSS.use_frame_accuracy
+            else -1
+        )
+        self._max_age_s = config.fusion.max_age_compensation_s
         self.calibration = WheelCalibration(config.compensation, self._wheels)
         self._period_ticks = config.loop.ticks_per_control
         self._period_s = config.loop.control_period_s
@@ -328,7 +338,7 @@ class CruiseControl:
     def tick(self, snapshot: ReceiveSnapshot) -> TickResult:
         """Decide this tick's request from the validity layer's snapshot."""
         self._tick += 1
-        speeds, fused = self._fuse(snapshot)
+        speeds, fused, trusted = self._fuse(snapshot)
         applied = (
             snapshot.powertrain.value.applied_torque_nm
             if snapshot.powertrain.valid and snapshot.powertrain.value is not None
@@ -401,7 +411,6 @@ class CruiseControl:
             self.controller.engage(start, self._held_nm)
         self._last_sent_nm = gate.command.torque_nm if gate.command.active else math.nan
 
-        trusted_valid = tuple(bool(t) for t in fused.mask) if fused is not None else ()
         return TickResult(
             tick=self._tick,
             time_s=snapshot.time_s,
@@ -411,7 +420,7 @@ class CruiseControl:
             transition=gate.transition,
             sensors=self._sensors,
             speeds_mps=tuple(speeds),
-            trusted=self._expand(trusted_valid, speeds),
+            trusted=trusted,
             estimate_mps=fused.estimate if fused is not None else math.nan,
             information=fused.information if fused is not None else 0.0,
             alpha=self._alpha,
@@ -437,8 +446,11 @@ class CruiseControl:
         return self._held_nm
 
     # ------------------------------------------------------------------ pieces
-    def _fuse(self, snapshot: ReceiveSnapshot) -> tuple[list[float], FusionResult | None]:
-        """Speeds per sensor (NaN when invalid) and the fusion over the valid ones.
+    def _fuse(
+        self, snapshot: ReceiveSnapshot
+    ) -> tuple[list[float], FusionResult | None, tuple[bool, ...]]:
+        """Speeds per sensor (NaN when invalid), the fusion over the valid ones, and which of
+        all the sensors it trusted.
 
         A speed whose frame is late — older than two of its message's cycle times — is carried
         forward to the tick by the excess (at most ``fusion.max_age_compensation_s``) times the
@@ -456,44 +468,48 @@ class CruiseControl:
         After the fusion the calibration learns from the tick. The speeds
         returned are those fused (compensated)."""
         speeds: list[float] = []
-        z, gains, stds = [], [], []
+        y, c = [], []  # whitened readings and gains of the valid sensors
         accel = self._measured_accel_mps2 if math.isfinite(self._measured_accel_mps2) else 0.0
-        max_age = self.config.fusion.max_age_compensation_s
+        max_age = self._max_age_s
         comp = self.config.compensation
+        compensate = comp.enabled
         yaw = 0.0
-        if comp.enabled and snapshot.yaw_rate.valid and snapshot.yaw_rate.value is not None:
+        if compensate and snapshot.yaw_rate.valid and snapshot.yaw_rate.value is not None:
             yaw = snapshot.yaw_rate.value
         torque = 0.0
         if snapshot.powertrain.valid and snapshot.powertrain.value is not None:
             torque = snapshot.powertrain.value.applied_torque_nm
+        corrections = self.calibration.corrections(torque) if compensate else []
         wheel_speeds: list[float] = []  # centre speeds before correction, for the calibration
         wheel_noise: list[float] = []
+        now_s = snapshot.time_s
+        readings = snapshot.speeds
         for i, name in enumerate(self._sensors):
-            reading = snapshot.speeds[name]
-            position = WHEEL_POSITIONS.get(name)
+            reading = readings[name]
+            position = self._positions[i]
             if not reading.valid or reading.speed_mps is None:
                 speeds.append(math.nan)
                 if position is not None:
                     wheel_speeds.append(math.nan)
                     wheel_noise.append(0.0)
                 continue
-            std = float(self._stds[i])
-            if name == "GNSS" and self.config.sensors.GNSS.use_frame_accuracy:
+            std = self._std_list[i]
+            if i == self._frame_accuracy_index:
                 std = max(std, reading.accuracy_mps or std)
-            gain = float(self._gains[i])
+            gain = self._gain_list[i]
             measured = reading.speed_mps
             if max_age > 0.0 and reading.received_s is not None:
-                late = snapshot.time_s - reading.received_s - self._on_time_s[i]
+                late = now_s - reading.received_s - self._on_time_s[i]
                 if late > 0.0:
                     measured += gain * accel * min(late, max_age)
-            if comp.enabled and position is None and comp.gnss_latency_s > 0.0:
+            if compensate and position is None and comp.gnss_latency_s > 0.0:
                 measured += gain * accel * comp.gnss_latency_s
-            if comp.enabled and position is not None:
+            if compensate and position is not None:
                 w = len(wheel_speeds)
                 centre = centre_speed_mps(
                     position, measured / gain, yaw, comp.track_width_m, comp.wheelbase_m
                 )
-                speed = centre / self.calibration.correction(w, torque)
+                speed = centre / corrections[w]
                 noise = std / gain
                 tolerance = self.calibration.tolerance(w) * abs(speed)
                 wheel_speeds.append(centre)
@@ -501,27 +517,23 @@ class CruiseControl:
                 measured = speed * gain
                 std = gain * math.sqrt(noise * noise + tolerance * tolerance)
             speeds.append(measured / gain)
-            z.append(measured)
-            gains.append(gain)
-            stds.append(std)
-        if not z:
-            return speeds, None
-        z_arr, g_arr, s_arr = np.array(z), np.array(gains), np.array(stds)
-        m_allowed = max_corrupted(len(z))
+            y.append(measured / std)
+            c.append(gain / std)
+        if not y:
+            return speeds, None, (False,) * len(speeds)
+        m_allowed = max_corrupted(len(y))
         m_config = self.config.fusion.max_corrupted
         m = m_allowed if m_config is None else min(m_config, m_allowed)
         fused = fuse(
-            z_arr / s_arr,
-            g_arr / s_arr,
+            y,
+            c,
             max_corrupted=m,
             policy=self.config.fusion.policy,
             significance=self.config.fusion.significance,
         )
-        if comp.enabled and self._wheels:
-            trusted = self._expand(tuple(bool(t) for t in fused.mask), speeds)
-            wheel_trusted = [
-                t for t, n in zip(trusted, self._sensors, strict=True) if n in WHEEL_POSITIONS
-            ]
+        trusted = self._expand(tuple(bool(t) for t in fused.mask), speeds)
+        if compensate and self._wheels:
+            wheel_trusted = [t for t, wheel in zip(trusted, self._positions, strict=True) if wheel]
             self.calibration.update(
                 wheel_speeds,
                 wheel_noise,
@@ -531,7 +543,7 @@ class CruiseControl:
                 self.config.loop.tick_s,
                 accel,
             )
-        return speeds, fused
+        return speeds, fused, trusted
 
     @staticmethod
     def _expand(trusted_valid: tuple[bool, ...], speeds: list[float]) -> tuple[bool, ...]:

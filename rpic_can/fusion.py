@@ -233,6 +233,25 @@ def _vector_and_peak(name: str, value: npt.ArrayLike) -> tuple[FloatArray, float
     return arr, peak
 
 
+def _sensor_values(name: str, value: npt.ArrayLike | list[float]) -> tuple[list[float], float]:
+    """:func:`_vector_and_peak` as a list of floats, cheap for what the loop passes every tick
+    (a 1-D float64 array or a list of floats); the same checks and messages."""
+    values: list[float]
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 1:
+        values = value.tolist()
+    elif isinstance(value, list) and all(type(v) is float for v in value):
+        values = value
+    else:
+        arr, peak = _vector_and_peak(name, value)
+        return arr.tolist(), peak
+    if not values:
+        raise ValueError(f"{name}: expected at least one sensor, got an empty array")
+    if not all(map(math.isfinite, values)):
+        bad = [i for i, v in enumerate(values) if not math.isfinite(v)]
+        raise ValueError(f"{name}: must be finite, got NaN/inf at index {bad}")
+    return values, max(map(abs, values))
+
+
 def _as_vector(name: str, value: npt.ArrayLike) -> FloatArray:
     return _vector_and_peak(name, value)[0]
 
@@ -315,11 +334,11 @@ def fuse(
             ``[0, max_corrupted(N)]``, more than :data:`MAX_CANDIDATES` candidate subsets, an
             unknown ``policy`` or ``significance`` outside (0, 1).
     """
-    y_arr, y_peak = _vector_and_peak("y", y)
-    c_arr, c_peak = _vector_and_peak("c", c)
-    n = y_arr.size
-    if c_arr.size != n:
-        raise ValueError(f"c: length {c_arr.size} does not match y's length {n}")
+    y_list, y_peak = _sensor_values("y", y)
+    c_list, c_peak = _sensor_values("c", c)
+    n = len(y_list)
+    if len(c_list) != n:
+        raise ValueError(f"c: length {len(c_list)} does not match y's length {n}")
     # Every sum below is at most n·peak² (and (Σ c y)² at most n²·y_peak²·c_peak²): keep them
     # finite, or the statistic silently turns into NaN or 0.
     y_bound, c_bound = n * y_peak * y_peak, n * c_peak * c_peak
@@ -358,6 +377,98 @@ def fuse(
     if not 0.0 < significance < 1.0:
         raise ValueError(f"significance: must be in (0, 1), got {significance}")
 
+    if n <= SMALL_N:
+        best, stat_best, score_best, sum_cy_best, information = _best_small(
+            y_list, c_list, m, policy, float(significance)
+        )
+        dof_best = _members(n, m)[best].__len__() - 1
+    else:
+        best, stat_best, score_best, sum_cy_best, information, dof_best = _best_matrix(
+            np.array(y_list), np.array(c_list), m, policy, float(significance)
+        )
+    mask = _candidate_subsets(n, m)[best].copy()
+    mask.setflags(write=False)
+    return FusionResult(
+        estimate=sum_cy_best / information,
+        variance=1.0 / information,
+        information=information,
+        mask=mask,
+        statistic=stat_best,
+        score=score_best,
+        dof=dof_best,
+        max_corrupted=m,
+    )
+
+
+#: Up to this many sensors the candidates are scored by a plain loop over each subset's members
+#: (the project's five: 16 candidates, a third of the matrix form's cost on a 100 Hz tick); more
+#: go through the subset matrix. They differ only in the order a subset's terms are added (the
+#: loop adds in sensor order; the matrix product as BLAS does), a few units in the last place,
+#: and choose the same subset (tests/test_fusion.py compares them).
+SMALL_N = 8
+
+
+@lru_cache(maxsize=128)
+def _members(n: int, m: int) -> tuple[tuple[int, ...], ...]:
+    """The sensors of each candidate subset, in :func:`candidate_subsets`' row order."""
+    _check_enumerable("y", n, m)
+    return tuple(tuple(int(i) for i in np.flatnonzero(row)) for row in _candidate_subsets(n, m))
+
+
+def _best_small(
+    y: list[float], c: list[float], m: int, policy: Policy, significance: float
+) -> tuple[int, float, float, float, float]:
+    """(row, statistic, score, Σ c·y, information) of the trusted candidate, by a loop."""
+    y2 = [v * v for v in y]
+    cy = [a * b for a, b in zip(c, y, strict=True)]
+    c2 = [v * v for v in c]
+    members = _members(len(y), m)
+    if c2 and sum(c2[i] for i in members[0]) <= 0.0:  # row 0 is the full set
+        raise ValueError("c: all gains are zero, the measurements carry no information")
+    thresholds = _chi2_thresholds(len(y), m, significance) if policy == "chi2" else None
+    rows: list[tuple[float, float, float, float]] = []
+    best, best_score = 0, math.inf
+    passing_best, passing_size, passing_score = -1, -1, math.inf
+    for row, subset in enumerate(members):
+        s_y2 = s_cy = info = 0.0
+        for i in subset:
+            s_y2 += y2[i]
+            s_cy += cy[i]
+            info += c2[i]
+        dof = len(subset) - 1
+        if info > 0.0:
+            stat = s_y2 - s_cy * s_cy / info
+            if stat < 0.0:  # rounding; it is a squared norm
+                stat = 0.0
+            gap = stat - dof
+            score = gap * gap / (2.0 * dof if dof > 0 else 1.0)
+        else:  # only zero-gain sensors: it cannot estimate anything
+            stat = s_y2 - s_cy * s_cy
+            if stat < 0.0:
+                stat = 0.0
+            score = math.inf
+        rows.append((stat, score, s_cy, info))
+        if score < best_score:
+            best, best_score = row, score
+        if (
+            thresholds is not None
+            and info > 0.0
+            and stat <= thresholds[row]
+            and (dof > passing_size or (dof == passing_size and score < passing_score))
+        ):
+            passing_best, passing_size, passing_score = row, dof, score
+    if passing_best >= 0:
+        best = passing_best
+    stat, score, s_cy, info = rows[best]
+    return best, stat, score, s_cy, info
+
+
+def _best_matrix(
+    y_arr: FloatArray, c_arr: FloatArray, m: int, policy: Policy, significance: float
+) -> tuple[int, float, float, float, float, int]:
+    """(row, statistic, score, Σ c·y, information, dof) of the trusted candidate, all
+    candidates at once through the subset matrix."""
+    n = y_arr.size
     b, dof, denom = _subset_tables(n, m)  # refuses more than MAX_CANDIDATES, naming y
     terms = np.empty((n, 3))
     np.multiply(y_arr, y_arr, out=terms[:, 0])
@@ -379,26 +490,20 @@ def fuse(
 
     best = int(np.argmin(score))
     if policy == "chi2":
-        passing = stat <= _chi2_thresholds(n, m, float(significance))
+        passing = stat <= _chi2_thresholds(n, m, significance)
         if usable is not None:
             passing &= usable
         if passing.any():
             largest = dof[passing].max()
             eligible = passing & (dof == largest)
             best = int(np.argmin(np.where(eligible, score, np.inf)))
-
-    mask = _candidate_subsets(n, m)[best].copy()
-    mask.setflags(write=False)
-    information = float(info[best])
-    return FusionResult(
-        estimate=float(sum_cy[best] / information),
-        variance=1.0 / information,
-        information=information,
-        mask=mask,
-        statistic=float(stat[best]),
-        score=float(score[best]),
-        dof=int(dof[best]),
-        max_corrupted=m,
+    return (
+        best,
+        float(stat[best]),
+        float(score[best]),
+        float(sum_cy[best]),
+        float(info[best]),
+        int(dof[best]),
     )
 
 

@@ -182,6 +182,10 @@ class WheelCalibration:
         self.config = config
         self.wheels = wheels
         self.positions = [WHEEL_POSITIONS[w] for w in wheels]
+        # What the configuration fixes per wheel, once: its slip share when driving, and
+        # whether it is driven (the free wheels take the driven ones' slip when braking).
+        self._drive_share = [slip_share(p, config, 1.0) for p in self.positions]
+        self._is_driven = [share > 0.0 for share in self._drive_share]
         self.reset()
 
     def reset(self) -> None:
@@ -258,16 +262,22 @@ class WheelCalibration:
     def correction(self, index: int, torque_nm: float) -> float:
         """The factor wheel ``index``'s centre speed is divided by: its scale times its slip
         ``1 + k · share · T/1000`` (``T`` the applied wheel torque, N·m; 0 if unknown)."""
-        position = self.positions[index]
-        share = slip_share(position, self.config, torque_nm)
-        k = self.slip_per_knm[index]
-        if torque_nm < 0.0 and not self._driven(position):
-            driven = [self.slip_per_knm[i] for i, p in enumerate(self.positions) if self._driven(p)]
-            k = min(driven, default=0.0)
-        return self.scales[index] * (1.0 + k * share * torque_nm / 1000.0)
+        return self.corrections(torque_nm)[index]
 
-    def _driven(self, position: WheelPosition) -> bool:
-        return slip_share(position, self.config, 1.0) > 0.0
+    def corrections(self, torque_nm: float) -> list[float]:
+        """:meth:`correction` of every wheel, in :attr:`wheels` order (one call a tick)."""
+        scales, slips = self.scales, self.slip_per_knm
+        if torque_nm >= 0.0:
+            shares = self._drive_share
+        else:  # braking: ½ on every wheel, the free ones with the driven ones' smallest slip
+            shares = [0.5] * len(scales)
+            driven = [k for k, d in zip(slips, self._is_driven, strict=True) if d]
+            braking_k = min(driven, default=0.0)
+            slips = [k if d else braking_k for k, d in zip(slips, self._is_driven, strict=True)]
+        return [
+            scale * (1.0 + k * share * torque_nm / 1000.0)
+            for scale, k, share in zip(scales, slips, shares, strict=True)
+        ]
 
     def update(
         self,
@@ -300,18 +310,19 @@ class WheelCalibration:
         keep = 1.0 - min(1.0, dt_s / c.fit_time_s)
         max_step = c.calibration_rate_per_min / 60.0 * dt_s
         valid = sum(1 for speed in speeds_mps if math.isfinite(speed))
+        corrections = self.corrections(torque_nm)  # before any wheel's fit moves its own
+        steady = abs(accel_mps2) <= self.MAX_FIT_ACCEL_MPS2
         for i, speed in enumerate(speeds_mps):
             if not math.isfinite(speed):
                 continue
-            error = speed / (self.correction(i, torque_nm) * fused_mps) - 1.0
+            error = speed / (corrections[i] * fused_mps) - 1.0
             noise = noise_std_mps[i] / fused_mps
             # The mean of (error² − noise²): an honest wheel's mean is ≈ 0 (clipping each
             # term at 0 first would leave 0.48 noise² and widen every honest wheel by 22 %).
             excess = error * error - noise * noise
             self._disagreement_sq[i] += share_m * (excess - self._disagreement_sq[i])
-            steady = abs(accel_mps2) <= self.MAX_FIT_ACCEL_MPS2
             if trusted[i] and torque_nm >= 0.0 and valid >= 3 and steady:
-                x = slip_share(self.positions[i], c, torque_nm) * torque_nm / 1000.0
+                x = self._drive_share[i] * torque_nm / 1000.0
                 self._fit(i, x, speed / fused_mps, keep, max_step)
                 self.learnt_s[i] += dt_s
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import random
 from pathlib import Path
 
 import can
@@ -346,3 +348,62 @@ def test_a_dbc_without_e2e_layout_is_refused(tmp_path: Path) -> None:
     shared.write_text(text.replace('BA_ "E2EDataId" BO_ 161 34;', 'BA_ "E2EDataId" BO_ 161 33;'))
     with pytest.raises(ValueError, match="share data id 33"):
         Codec(shared)
+
+
+def _cantools_only(codec: Codec) -> Codec:
+    """The same catalogue with every frame packed and unpacked by cantools (the reference)."""
+    slow = Codec()
+    slow._by_id = {i: dataclasses.replace(e, packed=False) for i, e in codec._by_id.items()}
+    slow._by_name = {e.spec.name: e for e in slow._by_id.values()}
+    return slow
+
+
+@pytest.mark.parametrize("message", sorted(EXPECTED))
+def test_the_codecs_own_packing_is_bit_for_bit_cantools(codec: Codec, message: str) -> None:
+    """Encode and decode by integer shifts give exactly cantools' bytes and values, over random
+    values in every signal's range, its edges and just outside it (then both refuse alike)."""
+    assert all(e.packed for e in codec._by_id.values())  # the path under test is the one used
+    slow = _cantools_only(codec)
+    rng = random.Random(message)
+    spec = codec.spec(message)
+    lows_highs = {name: codec.signal_range(message, name) for name in spec.signals}
+    for trial in range(400):
+        values: dict[str, float | int] = {}
+        for name, (low, high, step) in lows_highs.items():
+            pick = rng.random()
+            if trial < 2:
+                values[name] = low if trial == 0 else high
+            elif pick < 0.05:
+                values[name] = low - step * rng.choice([0.4, 0.6, 3.0])
+            elif pick < 0.1:
+                values[name] = high + step * rng.choice([0.4, 0.6, 3.0])
+            elif step == 1.0 and rng.random() < 0.5:
+                values[name] = rng.randint(int(low), int(high))
+            else:
+                values[name] = rng.uniform(low, high)
+        counter = rng.randrange(16)
+        try:
+            expected = slow.encode(message, values, counter)
+        except EncodeError as error:
+            with pytest.raises(EncodeError) as ours:
+                codec.encode(message, values, counter)
+            assert str(ours.value) == str(error)
+            continue
+        data = codec.encode(message, values, counter)
+        assert data == expected, (values, data.hex(), expected.hex())
+        assert codec.decode(spec.frame_id, data) == slow.decode(spec.frame_id, data)
+    for _ in range(400):  # any sealed payload: values, or the same range rejection
+        payload = bytearray(rng.randbytes(spec.length))
+        payload[0] = e2e_crc(payload[1:], spec.data_id)
+        try:
+            reference = slow.decode(spec.frame_id, bytes(payload))
+        except FrameRejected as error:
+            with pytest.raises(FrameRejected) as ours:
+                codec.decode(spec.frame_id, bytes(payload))
+            assert (ours.value.reason, str(ours.value), ours.value.counter) == (
+                error.reason,
+                str(error),
+                error.counter,
+            )
+            continue
+        assert codec.decode(spec.frame_id, bytes(payload)) == reference

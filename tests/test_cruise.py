@@ -301,7 +301,7 @@ def test_a_late_frame_is_carried_forward_by_the_cars_acceleration() -> None:
         snapshot = SimpleNamespace(
             time_s=5.0, speeds=readings, yaw_rate=unknown, powertrain=unknown
         )
-        speeds, fused = cruise._fuse(snapshot)  # type: ignore[arg-type]
+        speeds, fused, _ = cruise._fuse(snapshot)  # type: ignore[arg-type]
         assert fused is not None
         return [s * config.sensors.by_name(n).gain for s, n in zip(speeds, names, strict=True)]
 

@@ -295,3 +295,34 @@ def test_integer_and_sequence_inputs_give_the_same_result_as_floats() -> None:
     ):
         result = fuse(y, c, max_corrupted=m)
         assert result.estimate == exact.estimate and np.array_equal(result.mask, exact.mask)
+
+
+@pytest.mark.parametrize("policy", ["paper", "chi2"])
+def test_the_loop_over_few_sensors_chooses_and_rounds_as_the_subset_matrix(policy: str) -> None:
+    """Up to SMALL_N sensors the fusion loops over each subset; beyond, it multiplies the subset
+    matrix. On the same inputs both must choose the same subset and give the same numbers up to
+    the order of a sum's additions, a few units in the last place (liars, exact ties, zero
+    gains, every M)."""
+    from rpic_can import fusion as fusion_module
+
+    rng = np.random.default_rng(7)
+    checked = 0
+    for trial in range(3000):
+        n = int(rng.integers(1, fusion_module.SMALL_N + 1))
+        m = int(rng.integers(0, max_corrupted(n) + 1))
+        y = rng.normal(200.0, 20.0, n)
+        c = 1.0 / rng.uniform(0.03, 0.1, n)
+        if trial % 4 == 0:
+            y[rng.integers(n)] += rng.normal(0.0, 80.0)
+        if trial % 7 == 0:
+            y[:] = y[0]  # exact ties everywhere
+            c[:] = c[0]
+        if trial % 5 == 0 and n > 1:
+            c[rng.integers(1, n)] = 0.0  # a sensor that carries nothing
+        small = fusion_module._best_small(y.tolist(), c.tolist(), m, policy, 0.01)  # type: ignore[arg-type]
+        matrix = fusion_module._best_matrix(y, c, m, policy, 0.01)  # type: ignore[arg-type]
+        assert small[0] == matrix[0], (trial, n, m, small, matrix)
+        assert small[1:] == pytest.approx(matrix[1:5], rel=1e-12, abs=1e-9), (trial, small, matrix)
+        assert len(fusion_module._members(n, m)[small[0]]) - 1 == matrix[5]
+        checked += 1
+    assert checked == 3000
