@@ -25,9 +25,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-import numpy.typing as npt
-
 __all__ = ["EstimatorSettings", "VehicleEstimate", "VehicleEstimator"]
 
 
@@ -155,8 +152,10 @@ class VehicleEstimator:
         self._g0 = math.sqrt(s.gain_min * s.gain_max)
         self._pgg0 = (0.5 * (s.gain_max - s.gain_min)) ** 2
         self._pgg_max = self._pgg0
-        self._x: npt.NDArray[np.float64] = np.zeros(4)
-        self._p: npt.NDArray[np.float64] = np.eye(4)
+        # State and covariance as plain floats (a 4×4 in numpy costs more in call overhead than
+        # in arithmetic at the tick rate).
+        self._x: list[float] = [0.0] * 4
+        self._p: list[list[float]] = [[float(i == j) for j in range(4)] for i in range(4)]
         self._started = False
         self.reset()
 
@@ -164,9 +163,10 @@ class VehicleEstimator:
     def reset(self, keep_gain: bool = False) -> None:
         """Forget the speed and the road load (and the gain unless ``keep_gain``)."""
         started = self._started
-        g, pgg = (self._x[1], self._p[1, 1]) if keep_gain and started else (self._g0, self._pgg0)
-        self._x = np.array([math.nan, g, 0.0, 0.0])
-        self._p = np.diag([0.0, pgg, 1.0, self.settings.load_rate_var0])
+        g, pgg = (self._x[1], self._p[1][1]) if keep_gain and started else (self._g0, self._pgg0)
+        self._x = [math.nan, float(g), 0.0, 0.0]
+        diagonal = (0.0, float(pgg), 1.0, float(self.settings.load_rate_var0))
+        self._p = [[diagonal[i] if i == j else 0.0 for j in range(4)] for i in range(4)]
         self._started = False
         self._outliers = 0
         self.diverged = False
@@ -179,14 +179,14 @@ class VehicleEstimator:
     def estimate(self) -> VehicleEstimate:
         """The current belief (speed NaN before the first measurement)."""
         x, p = self._x, self._p
-        g, pgg = float(x[1]), float(p[1, 1])
+        g, pgg = x[1], p[1][1]
         return VehicleEstimate(
             speed_mps=float(x[0]),
             gain=g,
             load_mps2=float(x[2]),
-            speed_var=float(p[0, 0]),
+            speed_var=p[0][0],
             gain_var=pgg,
-            load_var=float(p[2, 2]),
+            load_var=p[2][2],
             converged=self._started and math.sqrt(pgg) < self.settings.converged_rel_std * g,
             load_rate_mps3=float(x[3]),
         )
@@ -213,7 +213,7 @@ class VehicleEstimator:
         if not self._started:
             if measured:
                 self._x[0] = float(speed_mps)
-                self._p[0, 0] = float(speed_var)
+                self._p[0][0] = float(speed_var)
                 self._started = True
             return True
         self._predict(float(applied_nm))
@@ -229,16 +229,17 @@ class VehicleEstimator:
             # Standing or creeping: the car moves with the torque but does not roll back; g and
             # d (and their uncertainty) are held while the model does not apply.
             x[0] = max(0.0, x[0] + dt * (x[1] * torque_nm - x[2]))
-            p[0, 1:] = p[1:, 0] = 0.0
-            p[0, 0] += s.speed_noise_mps2_per_s * dt
+            for i in (1, 2, 3):
+                p[0][i] = p[i][0] = 0.0
+            p[0][0] += s.speed_noise_mps2_per_s * dt
             return
-        v, g, d, rate = float(x[0]), float(x[1]), float(x[2]), float(x[3])
+        v, g, d, rate = x
         x[0] = v + dt * (g * torque_nm - d)
         x[2] = d + dt * rate
         # P ← F P Fᵀ + Q with F = I + a e₀e₁ᵀ − dt e₀e₂ᵀ + dt e₂e₃ᵀ, a = dt·T; in scalars
         # (a 4×4 product in numpy costs more in call overhead than in arithmetic).
         a = dt * torque_nm
-        (p00, p01, p02, p03), (_, p11, p12, p13), (_, _, p22, p23), (_, _, _, p33) = p.tolist()
+        (p00, p01, p02, p03), (_, p11, p12, p13), (_, _, p22, p23), (_, _, _, p33) = p
         # Rows after F (row 0 += a·row 1 − dt·row 2; row 2 += dt·row 3).
         r0 = (
             p00 + a * p01 - dt * p02,
@@ -262,17 +263,17 @@ class VehicleEstimator:
         n11 = min(n11 + (s.gain_drift_per_sqrt_s * g) ** 2 * dt, self._pgg_max)
         n22 += s.load_drift_mps2_per_sqrt_s**2 * dt
         n33 += s.load_rate_drift_mps3_per_sqrt_s**2 * dt
-        p[:] = (
-            (n00, n01, n02, n03),
-            (n01, n11, n12, n13),
-            (n02, n12, n22, n23),
-            (n03, n13, n23, n33),
-        )
+        self._p = [
+            [n00, n01, n02, n03],
+            [n01, n11, n12, n13],
+            [n02, n12, n22, n23],
+            [n03, n13, n23, n33],
+        ]
 
     def _update(self, z: float, r: float) -> bool:
         s, x, p = self.settings, self._x, self._p
-        innovation = z - float(x[0])
-        rows = p.tolist()
+        innovation = z - x[0]
+        rows = p
         column = [rows[0][0], rows[1][0], rows[2][0], rows[3][0]]
         total = column[0] + r
         if not (math.isfinite(innovation) and math.isfinite(total) and total > 0.0):
@@ -284,13 +285,13 @@ class VehicleEstimator:
         else:
             self._outliers = 0
         gain = [c / total for c in column]
-        state = [float(v) + k * innovation for v, k in zip(x.tolist(), gain, strict=True)]
+        state = [v + k * innovation for v, k in zip(x, gain, strict=True)]
         cov = [[rows[i][j] - gain[i] * column[j] for j in range(4)] for i in range(4)]
         # Project the gain onto its physical range; keep the covariance positive.
         state[1] = min(max(state[1], s.gain_min), s.gain_max)
         cov[1][1] = max(cov[1][1], (1e-4 * state[1]) ** 2)
         for i in (0, 2, 3):
             cov[i][i] = max(cov[i][i], 1e-12)
-        x[:] = state
-        p[:] = cov
+        self._x = state
+        self._p = cov
         return all(math.isfinite(v) for v in state)

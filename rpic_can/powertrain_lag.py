@@ -13,7 +13,8 @@ point, weighted like ``prior_weight_nm2`` of data) keeps the answer sensible bef
 has moved. Only ticks on which the request was active are used (the driver's torque is not a
 request the service knows).
 
-Pure and clock-free; the bank is a few numpy arrays.
+Pure and clock-free; the bank is three lists of floats, updated every tick (a numpy array of
+twenty-odd values costs more in call overhead than in arithmetic there).
 """
 
 from __future__ import annotations
@@ -21,9 +22,6 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-
-import numpy as np
-import numpy.typing as npt
 
 __all__ = ["LagEstimate", "LagEstimator"]
 
@@ -104,9 +102,9 @@ class LagEstimator:
     def reset(self) -> None:
         """Forget every observation (the prior remains)."""
         n = self.max_dead_ticks + 1
-        self._sxx: npt.NDArray[np.float64] = np.full(n, self.prior_weight)
-        self._sxy: npt.NDArray[np.float64] = np.full(n, self.prior_weight * self.prior_gain)
-        self._syy: npt.NDArray[np.float64] = np.full(n, self.prior_weight * self.prior_gain**2)
+        self._sxx: list[float] = [self.prior_weight] * n
+        self._sxy: list[float] = [self.prior_weight * self.prior_gain] * n
+        self._syy: list[float] = [self.prior_weight * self.prior_gain**2] * n
         self._sent: deque[float] = deque(maxlen=n)
         self._last_applied = math.nan
         self.samples = 0
@@ -123,18 +121,23 @@ class LagEstimator:
         if not math.isfinite(previous) or len(self._sent) < len(self._sxx):
             return
         # T(now) − T(prev) = γ (c(prev − δ) − T(prev)); c(prev − δ) is _sent[δ].
-        x = np.fromiter(self._sent, float, len(self._sxx)) - previous
+        x = [sent - previous for sent in self._sent]
         y = applied_nm - previous
         # T(now) − T(prev) lies between 0 and x[δ] for a lag with γ in (0, 1]: outside every
         # such range, the torque did not move in response to the request.
         tol = self.consistency_nm
-        if y > max(0.0, float(x.max())) + tol or y < min(0.0, float(x.min())) - tol:
+        if y > max(0.0, max(x)) + tol or y < min(0.0, min(x)) - tol:
             self.rejected += 1
             return
         lam = self.forgetting
-        self._sxx = lam * self._sxx + x * x + (1.0 - lam) * self.prior_weight
-        self._sxy = lam * self._sxy + x * y + (1.0 - lam) * self.prior_weight * self.prior_gain
-        self._syy = lam * self._syy + y * y + (1.0 - lam) * self.prior_weight * self.prior_gain**2
+        # Each sum forgets and takes this tick (and the prior's share of what it forgot).
+        prior = (1.0 - lam) * self.prior_weight
+        prior_xy = prior * self.prior_gain
+        prior_yy = prior * self.prior_gain**2
+        yy = y * y
+        self._sxx = [lam * s + xi * xi + prior for s, xi in zip(self._sxx, x, strict=True)]
+        self._sxy = [lam * s + xi * y + prior_xy for s, xi in zip(self._sxy, x, strict=True)]
+        self._syy = [lam * s + yy + prior_yy for s in self._syy]
         self.samples += 1
 
     def in_flight(self, count: int) -> list[float]:
@@ -147,15 +150,19 @@ class LagEstimator:
         """How far the estimate can be trusted, 0..1: the share of the winning estimate's weight
         that comes from data rather than the prior, times the share of ``settle_ticks`` observed
         (a dead time and a lag only show once the response to a move has had time to come)."""
-        gains = self._sxy / self._sxx
-        best = int(np.argmin(self._syy - self._sxy * gains))
-        weight = max(0.0, 1.0 - self.prior_weight / float(self._sxx[best]))
+        best, _ = self._best()
+        weight = max(0.0, 1.0 - self.prior_weight / self._sxx[best])
         return weight * min(1.0, self.samples / max(1, settle_ticks))
 
     def estimate(self) -> LagEstimate:
         """The dead time with the smallest residual and its ``γ`` (clipped to [γ_min, 1])."""
-        gains = self._sxy / self._sxx
-        residual = self._syy - self._sxy * gains
-        best = int(np.argmin(residual))
-        gain = float(min(max(gains[best], self.gain_min), 1.0))
+        best, gain = self._best()
+        gain = min(max(gain, self.gain_min), 1.0)
         return LagEstimate(gain_per_tick=gain, dead_ticks=best, tick_s=self.tick_s)
+
+    def _best(self) -> tuple[int, float]:
+        """The dead time with the smallest residual (the first of equals) and its raw ``γ``."""
+        gains = [sxy / sxx for sxy, sxx in zip(self._sxy, self._sxx, strict=True)]
+        residual = [syy - sxy * g for syy, sxy, g in zip(self._syy, self._sxy, gains, strict=True)]
+        best = residual.index(min(residual))
+        return best, gains[best]

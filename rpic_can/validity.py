@@ -30,7 +30,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import can
 from pydantic import Field
@@ -260,6 +260,12 @@ class _Track:
     received_s: float | None = None
     fix_frame: DecodedFrame | None = None
     fix_received_s: float | None = None
+    status: MessageStatus | None = None
+    """The last :class:`MessageStatus` built, handed out again while it still holds (the
+    snapshot's records are immutable, so one that has not changed need not be built anew)."""
+    value: Any = None
+    """The last decoded value built from ``last_frame`` (CruiseCommand, PowertrainStatus)."""
+    value_frame: DecodedFrame | None = None
 
 
 def is_classic_data_frame(message: can.Message) -> bool:
@@ -410,13 +416,21 @@ class Receiver:
         by_name: dict[str, _Track] = {}
         for track in self._tracks.values():
             fresh = self._refresh(track, now_s)
-            statuses[track.name] = MessageStatus(
-                name=track.name,
-                valid=fresh and track.debounced_ok,
-                debounced_ok=track.debounced_ok,
-                fresh=fresh,
-                received_s=track.received_s,
-            )
+            status = track.status
+            if (
+                status is None
+                or status.fresh is not fresh
+                or status.debounced_ok is not track.debounced_ok
+                or status.received_s != track.received_s
+            ):
+                status = track.status = MessageStatus(
+                    name=track.name,
+                    valid=fresh and track.debounced_ok,
+                    debounced_ok=track.debounced_ok,
+                    fresh=fresh,
+                    received_s=track.received_s,
+                )
+            statuses[track.name] = status
             by_name[track.name] = track
         silent = self._last_any_s is None or now_s - self._last_any_s > self._config.bus_silence_s
         if silent and self._last_any_s is not None and not self._silence_reported:
@@ -447,22 +461,18 @@ class Receiver:
         )
 
         cruise_track = by_name[CRUISE_MESSAGE]
-        cruise_value = None
-        if cruise_track.last_frame is not None:
-            s = cruise_track.last_frame.signals
-            cruise_value = CruiseCommand(
-                set_speed_mps=float(s["SET_SPEED"]),
-                engage=bool(s["ENGAGE"]),
-                cancel=bool(s["CANCEL"]),
-                resume=bool(s["RESUME"]),
-                brake_pressed=bool(s["BRAKE_PRESSED"]),
-                accel_pressed=bool(s["ACCEL_PRESSED"]),
-            )
+        cruise_value = cruise_track.value
+        if cruise_track.last_frame is not cruise_track.value_frame:
+            cruise_track.value_frame = cruise_track.last_frame
+            cruise_value = cruise_track.value = _cruise_command(cruise_track.last_frame)
         pt_track = by_name[POWERTRAIN_MESSAGE]
-        pt_value = None
-        if pt_track.last_frame is not None:
-            pt_value = PowertrainStatus(
-                applied_torque_nm=float(pt_track.last_frame.signals["APPLIED_TORQUE"])
+        pt_value = pt_track.value
+        if pt_track.last_frame is not pt_track.value_frame:
+            pt_track.value_frame = frame = pt_track.last_frame
+            pt_value = pt_track.value = (
+                None
+                if frame is None
+                else PowertrainStatus(applied_torque_nm=float(frame.signals["APPLIED_TORQUE"]))
             )
         yaw_track = by_name.get(YAW_MESSAGE)
         yaw = _NO_YAW
@@ -488,6 +498,20 @@ class Receiver:
                 {t.name: MappingProxyType(dict(t.counts)) for t in self._tracks.values()}
             ),
         )
+
+
+def _cruise_command(frame: DecodedFrame | None) -> CruiseCommand | None:
+    if frame is None:
+        return None
+    s = frame.signals
+    return CruiseCommand(
+        set_speed_mps=float(s["SET_SPEED"]),
+        engage=bool(s["ENGAGE"]),
+        cancel=bool(s["CANCEL"]),
+        resume=bool(s["RESUME"]),
+        brake_pressed=bool(s["BRAKE_PRESSED"]),
+        accel_pressed=bool(s["ACCEL_PRESSED"]),
+    )
 
 
 _NO_YAW: Latest[float] = Latest(valid=False, value=None, received_s=None, age_s=None)
