@@ -9,7 +9,10 @@ pause of one full garbage collection over the service's heap, with the start-up 
 and frozen (the loop runs frozen: CruiseService.run). Then a second run of the same length
 with stage timers (benchmarks/loop_stages.py) gives the loop thread's CPU per tick by stage:
 decode, validity, fusion, estimator, design + plan, gate, encode, send, status, journal,
-telemetry, and the loop's own bookkeeping.
+telemetry, and the loop's own bookkeeping. Last, the loop's step alone on a reference drive's
+journal, back to back and with the 9 ms of idle a 100 Hz tick leaves: on these virtual machines
+the idle alone makes the same step cost about 2.5x as much (caches and the core given to others
+while the loop sleeps), which is why the loop's figure is well above the hot one.
 
     .venv/bin/python benchmarks/bench_service.py [--duration 60] [--telemetry FILE.rrd]
 """
@@ -20,6 +23,7 @@ import argparse
 import gc
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -27,11 +31,15 @@ import can
 import numpy as np
 
 from rpic_can.config import ServiceConfig, TelemetryConfig
+from rpic_can.journal import read_journal
+from rpic_can.loop import ControlLoop, TickInput, TickOutput
+from rpic_can.replay import replay_journal
 from rpic_can.safety import GateState
 from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService
 from sim.demo import demo_script
 from sim.ecu import VehicleEcu, realtime_in_background
+from sim.reference_drives import REFERENCE_DRIVES, write_reference
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from loop_stages import StageTimer, instrument
@@ -88,7 +96,49 @@ def main() -> int:
     whole = sum(mean for mean, _, _ in rows.values())
     for stage, (mean, q50, q99) in rows.items():
         print(f"  {stage:15s} {mean:7.1f} {q50:7.1f} {q99:8.1f}   {100 * mean / whole:4.1f} %")
+
+    back_to_back, with_gap = step_cpu_us(gap_s=0.0), step_cpu_us(gap_s=0.009)
+    print(
+        f"the loop's step alone (ControlLoop.step over the {REFERENCE} reference drive, "
+        f"{len(back_to_back)} ticks; p50 / p99 µs):\n"
+        f"  back to back (caches warm)        {np.percentile(back_to_back, 50):6.0f} / "
+        f"{np.percentile(back_to_back, 99):6.0f}\n"
+        f"  with 9 ms idle before each tick   {np.percentile(with_gap, 50):6.0f} / "
+        f"{np.percentile(with_gap, 99):6.0f}   "
+        f"({np.percentile(with_gap, 50) / np.percentile(back_to_back, 50):.1f}x: what a "
+        "100 Hz loop's idle costs it on this machine)"
+    )
     return 0
+
+
+REFERENCE = "no_attack"
+"""The reference drive (sim.reference_drives, pinned under tests/refs/) the step-alone figures
+replay, recorded afresh here."""
+
+
+def step_cpu_us(gap_s: float) -> list[float]:
+    """The loop thread's CPU per :meth:`ControlLoop.step` (µs) replaying the :data:`REFERENCE`
+    drive's journal, with ``gap_s`` of sleep before each tick (0: back to back)."""
+    original = ControlLoop.step
+    cpu_us: list[float] = []
+
+    def timed(self: ControlLoop, tick: TickInput) -> TickOutput:
+        if gap_s > 0.0:
+            time.sleep(gap_s)
+        start = time.thread_time_ns()
+        try:
+            return original(self, tick)
+        finally:
+            cpu_us.append((time.thread_time_ns() - start) / 1e3)
+
+    with tempfile.TemporaryDirectory(prefix="bench-step-") as tmp:
+        journal = read_journal(write_reference(REFERENCE_DRIVES[REFERENCE], Path(tmp)))
+        ControlLoop.step = timed  # type: ignore[method-assign]
+        try:
+            replay_journal(journal).run()
+        finally:
+            ControlLoop.step = original  # type: ignore[method-assign]
+    return cpu_us
 
 
 def run_service(
