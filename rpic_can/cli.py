@@ -104,6 +104,47 @@ def _cmd_check_config(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_keygen(args: argparse.Namespace) -> int:
+    """Write a new key file, rotate one, or export a message's derived key; never print a key."""
+    from rpic_can.keys import KeyFileError, key_check_value, load_key_file, write_key_file
+
+    try:
+        if args.derive is not None:
+            if args.out is None:
+                print("keygen: --derive needs --out FILE for the message's key", file=sys.stderr)
+                return EXIT_USAGE
+            from rpic_can.codec import Codec
+
+            names = [spec.name for spec in Codec().specs]
+            if args.derive not in names:
+                print(
+                    f"keygen: --derive {args.derive!r} is not a message of the DBC "
+                    f"({', '.join(names)})",
+                    file=sys.stderr,
+                )
+                return EXIT_USAGE
+            slots = load_key_file(args.path)
+            derived = slots.derived(args.derive)
+            write_key_file(args.out, key=derived[0])
+            print(
+                f"{args.out}: the key of {args.derive} (kcv {key_check_value(derived[0])}), "
+                f"derived from {args.path}'s current key; give it to that message's sender only"
+            )
+            return EXIT_OK
+        slots = write_key_file(args.path, rotate=args.rotate)
+    except KeyFileError as error:
+        print(f"keygen: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    what = "rotated: new current key" if args.rotate else "new key"
+    previous = (
+        f", previous kcv {key_check_value(slots.previous)} kept in slot 2"
+        if slots.previous is not None
+        else ""
+    )
+    print(f"{args.path}: {what}, kcv {key_check_value(slots.current)}{previous} (mode 0600)")
+    return EXIT_OK
+
+
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT)
 """Signals that end ``run`` cleanly: the loop stops after its tick and sends the inactive
 request. (SIGHUP usually means "reload": this daemon has nothing to reload and stops, so that
@@ -523,6 +564,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     check.add_argument("config", type=Path)
     check.set_defaults(func=_cmd_check_config)
+
+    keygen = sub.add_parser(
+        "keygen",
+        help="make, rotate or derive the key file of authenticated frames (docs/security.md)",
+        description="Write a new AES-128 master key to PATH (mode 0600, never over an existing "
+        "file); --rotate puts a new current key before PATH's current one (frames signed with "
+        "either verify until the old one is dropped by the next rotation); --derive MESSAGE "
+        "--out FILE writes MESSAGE's own key, derived from PATH's current key, for the ECU that "
+        "sends it. Keys are never printed: only their check values (kcv).",
+    )
+    keygen.add_argument("path", type=Path, metavar="PATH")
+    mode = keygen.add_mutually_exclusive_group()
+    mode.add_argument("--rotate", action="store_true", help="rotate PATH's key")
+    mode.add_argument("--derive", metavar="MESSAGE", default=None, help="a DBC message name")
+    keygen.add_argument("--out", type=Path, default=None, help="with --derive: the key file")
+    keygen.set_defaults(func=_cmd_keygen)
 
     demo = sub.add_parser(
         "demo",

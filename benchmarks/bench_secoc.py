@@ -1,0 +1,100 @@
+"""Cost of authenticated frames (rpic_can.secoc): sign and verify per frame, beside decoding.
+
+Prints µs per frame (median of repeats, hot loop) for: the codec's decode of a classic frame
+(what the receive path pays today), signing a frame, verifying a genuine frame, and dropping a
+forged one (its authenticator, then the replay check one and two counter wraps back: three
+CMACs), with the default layout (32-bit authenticator, 16-bit freshness). Issue 14's target:
+verify <= 20 µs per frame on this machine. The whole daemon's growth (target <= 10 % at
+100 Hz) is for when the receive path verifies (it does not yet: docs/security.md).
+
+    .venv/bin/python benchmarks/bench_secoc.py [--frames 20000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from collections.abc import Callable
+
+from rpic_can.codec import Codec
+from rpic_can.secoc import SecuredLayout, SecurityConfig, Signer, Verifier, secure, secure_sync
+
+KEY, FORGER_KEY = bytes(range(16)), bytes(range(16, 32))
+BASE = 1_000_000
+"""The sender's freshness value when the bench starts (past two wraps of 16 bits, so that a
+forged frame costs its own CMAC and both replay checks)."""
+
+
+def per_call_us(fn: Callable[[int], object], count: int, repeats: int = 5) -> float:
+    """Median over ``repeats`` of the mean µs of ``fn(i)`` for i in range(count)."""
+    runs = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for i in range(count):
+            fn(i)
+        runs.append((time.perf_counter() - start) / count * 1e6)
+    return statistics.median(runs)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=20_000, help="frames per timed loop")
+    args = parser.parse_args()
+    n = args.frames
+
+    codec = Codec()
+    spec = codec.spec("WHEEL_SPEEDS_FRONT")
+    pdu = codec.encode("WHEEL_SPEEDS_FRONT", {"SPEED_FL": 20.0, "SPEED_FR": 20.01}, 3)
+    config = SecurityConfig(mode="secoc")
+    layout = SecuredLayout.of(config)
+
+    def verifier() -> Verifier:
+        v = Verifier(config, {spec.frame_id: (KEY,)}, {spec.frame_id: spec.data_id})
+        v.verify_sync(spec.frame_id, secure_sync(KEY, spec.data_id, BASE, layout), 0.0)
+        return v
+
+    repeats = 5
+    genuine = [secure(KEY, spec.data_id, pdu, BASE + i + 1, layout) for i in range(n * repeats)]
+    forged = [secure(FORGER_KEY, spec.data_id, pdu, BASE + i % 500 + 1, layout) for i in range(n)]
+    signer = Signer(KEY, layout)
+    assert signer.secure(spec.data_id, pdu, BASE + 1) == genuine[0]
+
+    decode_us = per_call_us(lambda i: codec.decode(spec.frame_id, pdu), n)
+    sign_us = per_call_us(lambda i: signer.secure(spec.data_id, pdu, BASE + i + 1), n)
+    v = verifier()
+    frames = iter(genuine)  # each genuine frame once, in order: every one is the next
+    verify_us = per_call_us(lambda i: v.verify(spec.frame_id, next(frames), 0.0), n, repeats)
+    accepted = v.last_accepted(spec.frame_id)
+    loose = Verifier(
+        config.model_copy(update={"lockout_failures": 10**6}),
+        {spec.frame_id: (KEY,)},
+        {spec.frame_id: spec.data_id},
+    )
+    loose.verify_sync(spec.frame_id, secure_sync(KEY, spec.data_id, BASE, layout), 0.0)
+    drop_us = per_call_us(lambda i: loose.verify(spec.frame_id, forged[i], 0.0), n)
+
+    print(
+        f"authenticated frames, {layout.mac_bits}-bit authenticator, "
+        f"{layout.freshness_bits}-bit freshness, {layout.length}-byte CAN FD frames"
+    )
+    print(f"  decode a classic frame (today's receive path)   {decode_us:6.2f} µs")
+    print(f"  sign a frame                                    {sign_us:6.2f} µs")
+    print(
+        f"  verify a genuine frame                          {verify_us:6.2f} µs "
+        f"(target <= 20 µs; {verify_us / decode_us:.1f}x a decode)"
+    )
+    print(f"  drop a forged frame (three CMACs)               {drop_us:6.2f} µs")
+    if accepted != BASE + n * repeats or loose.counts(spec.frame_id) != {"mac": n * 5}:
+        print(
+            f"  ERROR: {accepted - BASE} of {n * repeats} genuine frames accepted, forged "
+            f"ones dropped as {loose.counts(spec.frame_id)}",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
