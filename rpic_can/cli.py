@@ -95,10 +95,20 @@ def _cmd_check_config(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     for warning in warnings:
         print(f"{args.config}: warning: {warning}", file=sys.stderr)
+    security = "classic frames (no authentication)"
+    if config.security.mode == "secoc":
+        from rpic_can.keys import key_check_value, key_file_path, load_key_file
+
+        slots = load_key_file(key_file_path(config.security.key_file))  # preflight read it
+        security = (
+            f"secoc, {config.security.mac_bits}-bit authenticator, key kcv "
+            f"{key_check_value(slots.current)}"
+            + ("" if slots.previous is None else f" + previous {key_check_value(slots.previous)}")
+        )
     print(
         f"{args.config}: ok ({config.bus.interface} {config.bus.channel}, "
         f"{config.loop.rate_hz:g} Hz, control every {config.loop.control_period_s:g} s, "
-        f"sensors {' '.join(config.sensor_names)})"
+        f"sensors {' '.join(config.sensor_names)}, {security})"
         + (f", {len(warnings)} warning(s)" if warnings else "")
     )
     return EXIT_OK

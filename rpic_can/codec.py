@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from importlib.resources import as_file, files
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import can
 import cantools
@@ -32,6 +32,7 @@ import cantools
 from rpic_can.crc import CRC8_H2F_INIT, CRC8_H2F_XOR_OUT, crc8_h2f_table
 
 __all__ = [
+    "AUTHENTICATION_REASONS",
     "COUNTER_MODULUS",
     "COUNTER_SIGNAL",
     "CRC_SIGNAL",
@@ -71,6 +72,20 @@ class Reason(StrEnum):
     """Alive counter repeated or jumped (set by :mod:`rpic_can.validity`)."""
     STALE = "stale"
     """No good frame for too long (set by :mod:`rpic_can.validity`)."""
+    MAC = "mac"
+    """Secured profile: the frame's authenticator does not verify (:mod:`rpic_can.secoc`)."""
+    FRESHNESS = "freshness"
+    """Secured profile: a genuine frame that is not newer (a replay), or one too far ahead."""
+    LOCKOUT = "lockout"
+    """Secured profile: dropped unverified while its id is locked out after failures."""
+    BUDGET = "budget"
+    """Secured profile: dropped unverified beyond the id's verification budget."""
+
+
+AUTHENTICATION_REASONS: Final = frozenset(
+    {Reason.MAC, Reason.FRESHNESS, Reason.LOCKOUT, Reason.BUDGET}
+)
+"""The reasons the secured receive path drops a frame for (before the codec sees it)."""
 
 
 class FrameRejected(ValueError):

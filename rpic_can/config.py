@@ -26,6 +26,7 @@ from pydantic import (
 
 from rpic_can.codec import Codec
 from rpic_can.fusion import max_corrupted as fusion_max_corrupted
+from rpic_can.secoc import SecurityConfig
 from rpic_can.section import Section
 from rpic_can.sensor_compensation import CompensationConfig
 from rpic_can.telemetry_config import TelemetryConfig
@@ -368,6 +369,7 @@ class ServiceConfig(Section):
     validity: ValidityConfig = ValidityConfig()
     telemetry: TelemetryConfig = TelemetryConfig()
     journal: JournalConfig = JournalConfig()
+    security: SecurityConfig = SecurityConfig()
 
     @property
     def sensor_names(self) -> tuple[str, ...]:

@@ -63,6 +63,7 @@ from rpic_can.safety import FaultCode, GateState
 __all__ = [
     "FORMAT",
     "VERSION",
+    "DroppedFrame",
     "EndEntry",
     "FinalEntry",
     "ForcedFault",
@@ -88,6 +89,12 @@ VERSION: Final = 2
 
 Frame = tuple[int, bytes, float]
 """A received frame as fed to the validity layer: arbitration id, payload, stamp (monotonic s)."""
+
+DroppedFrame = tuple[int, str, float]
+"""A frame the secured receive path dropped before decoding: arbitration id, the reason
+(``mac``, ``freshness``, ``lockout``, ``budget``, ``length``), receive stamp (monotonic s)."""
+
+_DROP_REASONS = ("mac", "freshness", "lockout", "budget", "length")
 
 SignalValues = Mapping[str, float | int]
 
@@ -134,6 +141,8 @@ class TickEntry:
         lateness_s: how late the tick started after its (re-aligned) deadline (s).
         frames: the frames drained this tick, in feed order.
         forced: faults forced this tick (loop overrun before it, send failures after it).
+        dropped: the frames the secured receive path dropped since the last tick (written
+            only when there are any: a journal of the classic profile has none).
         torque: the TORQUE_REQUEST frame sent this tick.
         status: the RPIC_STATUS frame, on the ticks that send one.
         state, fault, trusted_mask: the decision (gate state and latched fault after the tick,
@@ -153,6 +162,7 @@ class TickEntry:
     fault: FaultCode
     trusted_mask: int
     overruns: int
+    dropped: tuple[DroppedFrame, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -273,6 +283,8 @@ def encode_record(record: Record) -> bytes:
             "lateness_s": record.lateness_s,
             "frames": [[i, d.hex(), s] for i, d, s in record.frames],
         }
+        if record.dropped:
+            obj["dropped"] = [[i, reason, s] for i, reason, s in record.dropped]
         if record.forced:
             obj["forced"] = [{"at": f.at, "fault": f.fault.name.lower()} for f in record.forced]
         obj["torque"] = _sent(record.torque)
@@ -855,6 +867,19 @@ def _parse_tick(obj: Mapping[str, Any], where: str) -> TickEntry:
         if not _is_finite_number(stamp):
             raise JournalError(f"{at}: stamp: expected a finite number, got {stamp!r:.40}")
         frames.append((arbitration_id, _hex(data, f"{at}: data"), float(stamp)))
+    dropped: list[DroppedFrame] = []
+    for i, item in enumerate(obj.get("dropped", [])):
+        at = f"{where}: dropped[{i}]"
+        if not isinstance(item, list) or len(item) != 3:
+            raise JournalError(f"{at}: expected [id, reason, stamp], got {item!r:.60}")
+        arbitration_id, reason, stamp = item
+        if isinstance(arbitration_id, bool) or not isinstance(arbitration_id, int):
+            raise JournalError(f"{at}: id: expected an int, got {arbitration_id!r:.40}")
+        if reason not in _DROP_REASONS:
+            raise JournalError(f"{at}: reason: unknown {reason!r}; known: {list(_DROP_REASONS)}")
+        if not _is_finite_number(stamp):
+            raise JournalError(f"{at}: stamp: expected a finite number, got {stamp!r:.40}")
+        dropped.append((arbitration_id, reason, float(stamp)))
     forced: list[ForcedFault] = []
     for i, item in enumerate(obj.get("forced", [])):
         at = f"{where}: forced[{i}]"
@@ -894,6 +919,7 @@ def _parse_tick(obj: Mapping[str, Any], where: str) -> TickEntry:
         lateness_s=_float(obj, "lateness_s", where),
         frames=tuple(frames),
         forced=tuple(forced),
+        dropped=tuple(dropped),
         torque=_parse_sent(_get(obj, "torque", dict, where), f"{where}: torque"),
         status=None
         if status is None

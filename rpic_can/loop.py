@@ -32,7 +32,7 @@ from datetime import UTC, datetime
 from typing import Any, Final, Literal
 
 from rpic_can import __version__
-from rpic_can.codec import COUNTER_MODULUS, Codec, default_dbc_path
+from rpic_can.codec import COUNTER_MODULUS, Codec, Reason, default_dbc_path
 from rpic_can.config import ServiceConfig
 from rpic_can.cruise import (
     CruiseControl,
@@ -42,6 +42,7 @@ from rpic_can.cruise import (
 )
 from rpic_can.cruise_controller import CruiseController
 from rpic_can.journal import (
+    DroppedFrame,
     ForcedFault,
     Frame,
     JournalHeader,
@@ -105,12 +106,16 @@ class TickInput:
         forced: faults to latch before the tick from what an outside record says (an
             approximate replay of a bus log, from the daemon's status frames); the daemon
             itself never sets this.
+        dropped: the frames the secured receive path dropped since the last tick (before
+            decoding: no key is needed to replay them), each ``(arbitration id, reason,
+            receive stamp)`` with an authentication :class:`~rpic_can.codec.Reason`.
     """
 
     now_s: float
     late_s: float
     frames: tuple[Frame, ...]
     forced: tuple[FaultCode, ...] = ()
+    dropped: tuple[DroppedFrame, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -213,6 +218,8 @@ class ControlLoop:
             self._force(tick.now_s, FaultCode.LOOP_OVERRUN, "before", why, forced, events)
         for fault in tick.forced:
             self._force(tick.now_s, fault, "before", "from the recorded status", forced, events)
+        for arbitration_id, reason, stamp in tick.dropped:
+            self.receiver.reject(arbitration_id, Reason(reason), stamp)
         for arbitration_id, data, stamp in tick.frames:
             self.receiver.feed(arbitration_id, data, stamp)
         self.counters.rx_frames += len(tick.frames)
@@ -337,6 +344,7 @@ def journal_entry(tick: TickInput, out: TickOutput) -> TickEntry:
         late_s=tick.late_s,
         lateness_s=out.lateness_s,
         frames=tick.frames,
+        dropped=tick.dropped,
         forced=out.forced,
         torque=out.torque,
         status=out.status,

@@ -48,6 +48,7 @@ from pydantic import BaseModel
 from rpic_can.codec import Codec, default_dbc_path
 from rpic_can.config import ServiceConfig, parse_config
 from rpic_can.journal import (
+    DroppedFrame,
     Frame,
     Journal,
     JournalHeader,
@@ -307,11 +308,13 @@ class _Engine:
         frames: Iterable[Frame],
         forced: tuple[FaultCode, ...] = (),
         sends: tuple[bool, ...] = (),
+        dropped: tuple[DroppedFrame, ...] = (),
     ) -> TickOutput:
-        """Run one tick of the loop; ``sends``: the recorded send results (default: all ok)."""
+        """Run one tick of the loop; ``sends``: the recorded send results (default: all ok);
+        ``dropped``: the frames the secured receive path dropped (from the journal)."""
         self._sends = list(sends)
         ticks_before = self.ticks_run
-        out = self.loop.step(TickInput(now_s, late_s, tuple(frames), forced))
+        out = self.loop.step(TickInput(now_s, late_s, tuple(frames), forced, dropped))
         if out.result.state is GateState.FAULT:
             self.last_fault = (ticks_before, out.result.fault)
         return out
@@ -456,7 +459,7 @@ def _journal_ticks(
             loop.status_counter = entry.status.counter
             status_synced = True
         sends = (entry.torque.sent,) + (() if entry.status is None else (entry.status.sent,))
-        out = engine.tick(entry.now_s, entry.late_s, entry.frames, (), sends)
+        out = engine.tick(entry.now_s, entry.late_s, entry.frames, (), sends, entry.dropped)
         status_match: bool | None = None
         if out.status is not None:
             status_match = entry.status is not None and entry.status.data == out.status.data

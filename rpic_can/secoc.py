@@ -26,9 +26,10 @@ CMAC when a frame has already failed.
 Guessing an authenticator is what a short one invites, so verifications are limited two ways:
 
 - a **verification budget** per id, a token bucket of ``verify_budget_factor`` times the
-  message's own rate (4 × 100 frames/s for a wheel frame): a frame that finds no token is
-  dropped unverified as ``budget``. Genuine traffic with a spoofer at three times its rate fits
-  the budget; any faster sender can only be guessing (or flooding, which a bus always allows);
+  message's own rate (8 × 101 frames/s for a wheel frame and its syncs): a frame that finds no
+  token is dropped unverified as ``budget``. Genuine traffic with a spoofer at three times its
+  rate fits the budget with room for bursts; any faster sender can only be guessing (or
+  flooding, which a bus always allows);
 - a **lockout**: ``lockout_failures`` authenticators in a row that do not verify on one id lock
   it for ``lockout_s``; every frame of it is then dropped as ``lockout`` without a look. The
   genuine sender's frames interleave with a spoofer's and each one that verifies clears the
@@ -36,9 +37,9 @@ Guessing an authenticator is what a short one invites, so verifications are limi
   sensor, or one that outpaces the sender many times. It ends by itself after ``lockout_s``
   (the recovery: nothing to do; the log and the counters say it happened).
 
-With the defaults (32 bits, 400 verifications/s) a guess succeeds with probability 2⁻³² and a
-first success is expected after about 4 months of guessing at the budget's full rate on one id;
-24-bit authenticators bring that to 12 hours and need keys changed more often than that
+With the defaults (32 bits, about 800 verifications/s) a guess succeeds with probability 2⁻³² and
+a first success is expected after about 2 months of guessing at the budget's full rate on one
+id; 24-bit authenticators bring that to 6 hours and need keys changed more often than that
 (docs/security.md).
 
 Synchronisation: a receiver that has not accepted anything from a sender yet — a new vehicle, a
@@ -121,7 +122,7 @@ class SecurityConfig(Section):
     ``2**freshness_bits``."""
     lockout_failures: int = Field(16, ge=1, le=1_000_000)
     """Authenticators in a row that do not verify on one id and lock it out."""
-    verify_budget_factor: float = Field(4.0, ge=1.0, le=100.0)
+    verify_budget_factor: float = Field(8.0, ge=1.0, le=100.0)
     """Verifications allowed per id, as a multiple of the message's own frame rate."""
     lockout_s: float = Field(5.0, gt=0.0, le=3600.0)
     """How long a locked-out id's frames are dropped unverified, s."""

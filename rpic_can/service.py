@@ -32,6 +32,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 
@@ -39,7 +40,8 @@ from rpic_can.calibration_store import load_state, move_aside, save_state
 from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
 from rpic_can.cruise import CruiseControl, TickResult, request_signals
-from rpic_can.journal import FinalEntry, JournalWriter
+from rpic_can.journal import DroppedFrame, FinalEntry, JournalWriter
+from rpic_can.keys import KeyFileError, key_check_value, key_file_path, load_key_file
 from rpic_can.loop import (
     OWN_MESSAGES,
     ControlLoop,
@@ -51,6 +53,7 @@ from rpic_can.loop import (
 )
 from rpic_can.safety import FaultCode, GateState, TorqueCommand
 from rpic_can.sdnotify import Notifier, watchdog_interval_s
+from rpic_can.secure_bus import SecureLink
 from rpic_can.telemetry import (
     Telemetry,
     TickRecord,
@@ -159,29 +162,80 @@ class BusOpenError(OSError):
     """The configured CAN bus could not be opened; the message names interface and channel."""
 
 
-def receive_filters(codec: Codec) -> list[can.typechecking.CanFilter]:
-    """Acceptance filters for the frames the service reads: every catalogue message but its own.
+def receive_filters(
+    codec: Codec, link: SecureLink | None = None
+) -> list[can.typechecking.CanFilter]:
+    """Acceptance filters for the frames the service reads: every catalogue message but its own
+    (and, in the secured profile, their sync frames).
 
     On SocketCAN they are installed in the kernel (``CAN_RAW_FILTER``), so frames on other ids —
     a flood of high-priority frames, say — never reach the process, and cost it nothing.
     """
-    return [
-        {"can_id": spec.frame_id, "can_mask": 0x7FF, "extended": False}
-        for spec in codec.specs
-        if spec.name not in OWN_MESSAGES
-    ]
+    ids = [spec.frame_id for spec in codec.specs if spec.name not in OWN_MESSAGES]
+    if link is not None:
+        ids += [i for i in link.receive_ids if i not in ids]
+    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
 
 
-def open_bus(config: ServiceConfig) -> can.BusABC:
+def input_messages(codec: Codec) -> tuple[str, ...]:
+    """The catalogue's messages the service receives (all but its own)."""
+    return tuple(spec.name for spec in codec.specs if spec.name not in OWN_MESSAGES)
+
+
+def make_secure_link(config: ServiceConfig, codec: Codec) -> SecureLink | None:
+    """The secured profile's link (``security.mode = "secoc"``), or None for the classic one:
+    the key file read and checked (:mod:`rpic_can.keys`), the state of an earlier run restored
+    (an unusable state file is moved aside to ``PATH.bad``: the link then waits for the
+    senders' syncs, as on a new vehicle).
+
+    Raises:
+        ValueError: the key file cannot be used (the message names it and why).
+    """
+    security = config.security
+    if security.mode == "none":
+        return None
+    try:
+        slots = load_key_file(key_file_path(security.key_file))
+    except KeyFileError as error:
+        raise ValueError(f"security: {error}") from None
+    state = None
+    if security.state_path is not None:
+        try:
+            state = load_state(security.state_path)
+            return SecureLink(
+                security,
+                codec,
+                slots,
+                receives=input_messages(codec),
+                sends=OWN_MESSAGES,
+                state=state,
+            )
+        except ValueError as error:
+            aside = move_aside(security.state_path)
+            log.warning(
+                "security: the freshness state is not usable (%s); moved to %s, waiting for "
+                "the senders' syncs",
+                error,
+                aside,
+            )
+    return SecureLink(security, codec, slots, receives=input_messages(codec), sends=OWN_MESSAGES)
+
+
+def open_bus(config: ServiceConfig, link: SecureLink | None = None) -> can.BusABC:
     """Open the configured python-can bus (``socketcan``/``can0`` in a vehicle), receiving only
-    the catalogue's input frames (:func:`receive_filters`)."""
+    the catalogue's input frames (:func:`receive_filters`); CAN FD in the secured profile."""
     bus = config.bus
-    filters = receive_filters(Codec())
+    filters = receive_filters(Codec(), link)
+    fd: dict[str, Any] = {"fd": True} if link is not None else {}
     try:
         if bus.interface in ("socketcan", "virtual"):  # socketcan: the link owns the bitrate
-            return can.Bus(interface=bus.interface, channel=bus.channel, can_filters=filters)
+            return can.Bus(interface=bus.interface, channel=bus.channel, can_filters=filters, **fd)
         return can.Bus(
-            interface=bus.interface, channel=bus.channel, bitrate=bus.bitrate, can_filters=filters
+            interface=bus.interface,
+            channel=bus.channel,
+            bitrate=bus.bitrate,
+            can_filters=filters,
+            **fd,
         )
     except (OSError, can.CanError, ValueError) as error:
         raise BusOpenError(
@@ -202,6 +256,7 @@ def preflight(config: ServiceConfig) -> list[str]:
     """
     codec = Codec()
     Receiver(codec, config.validity)
+    make_secure_link(config, codec)
     cruise = CruiseControl(config)
     cruise.warm_up()
     s = config.safety
@@ -231,14 +286,30 @@ def make_telemetry(config: ServiceConfig, sensor_names: tuple[str, ...]) -> Tele
 
 
 class _FrameQueue(can.Listener):
-    """Receive side: stamp each frame with the monotonic clock and queue it (never blocks)."""
+    """Receive side: stamp each frame with the monotonic clock and queue it (never blocks).
 
-    def __init__(self, clock: Callable[[], float]) -> None:
+    In the secured profile each frame is verified here, on the receive thread, as it arrives:
+    the loop gets the authentic PDUs, and what was dropped and why (:attr:`dropped`)."""
+
+    def __init__(self, clock: Callable[[], float], link: SecureLink | None = None) -> None:
         self.frames: deque[tuple[int, bytes, float]] = deque(maxlen=65_536)
+        self.dropped: deque[DroppedFrame] = deque(maxlen=65_536)
         self._clock = clock
+        self._link = link
         self.errors = 0
 
     def on_message_received(self, msg: can.Message) -> None:
+        link = self._link
+        if link is not None and not (
+            msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame
+        ):
+            now = self._clock()
+            verdict = link.receive(msg.arbitration_id, bytes(msg.data), now)
+            if isinstance(verdict, bytes):
+                self.frames.append((msg.arbitration_id, verdict, now))
+            elif verdict is not None:
+                self.dropped.append((msg.arbitration_id, verdict.value, now))
+            return
         if not is_classic_data_frame(msg):
             self.errors += msg.is_error_frame
             return
@@ -292,13 +363,16 @@ class CruiseService:
         )
         self._own_bus = bus is None
         try:
-            self.bus = bus if bus is not None else open_bus(config)
+            self.link = make_secure_link(config, self.codec)
+            """The secured profile's link (``security.mode = "secoc"``), else None."""
+            self.bus = bus if bus is not None else open_bus(config, self.link)
         except BaseException:
             self.telemetry.close()
             raise
+        self._security_saver: threading.Thread | None = None
         self.on_tick = on_tick
         self.stats = LoopStats(self.loop.counters)
-        self._queue = _FrameQueue(clock)
+        self._queue = _FrameQueue(clock, self.link)
         self._notifier: can.Notifier | None = None
         self._stop = threading.Event()
         self._last: TickResult | None = None
@@ -364,6 +438,18 @@ class CruiseService:
             self._shutdown("start-up failed")
             raise
         watchdog_s = watchdog_interval_s()
+        if self.link is not None:
+            self._send_syncs(self.clock())  # before any frame: receivers join at once
+            slots = load_key_file(key_file_path(self.config.security.key_file))
+            log.info(
+                "security: secoc (%d-bit authenticator, %d-bit freshness), key kcv %s%s",
+                self.config.security.mac_bits,
+                self.config.security.freshness_bits,
+                key_check_value(slots.current),
+                ""
+                if slots.previous is None
+                else f", previous kcv {key_check_value(slots.previous)}",
+            )
         self.notify.ready(self._describe(GateState.OFF, FaultCode.NONE))
         log.info(
             "running on %s %s at %g Hz (control every %g s)",
@@ -429,9 +515,19 @@ class CruiseService:
     # ------------------------------------------------------------------ one tick
     def _tick(self, now: float, late_s: float) -> TickOutput:
         """Drain the receive queue, run the loop's step, then say what it did."""
-        frames = self._queue.frames
-        tick = TickInput(now, late_s, tuple([frames.popleft() for _ in range(len(frames))]))
+        frames, dropped = self._queue.frames, self._queue.dropped
+        tick = TickInput(
+            now,
+            late_s,
+            tuple([frames.popleft() for _ in range(len(frames))]),
+            (),
+            tuple([dropped.popleft() for _ in range(len(dropped))]) if dropped else (),
+        )
         out = self.loop.step(tick)
+        if self.link is not None:
+            self._send_syncs(now)
+            if self.link.save_due:
+                self._save_security_in_background()
         if self.journal is not None and self.journal.active:
             self.journal.tick(journal_entry(tick, out))
         for event in out.events:
@@ -473,12 +569,61 @@ class CruiseService:
 
     # ------------------------------------------------------------------ frames out
     def _transmit(self, arbitration_id: int, data: bytes) -> str | None:
-        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
+        if self.link is not None:
+            data = self.link.secure(arbitration_id, data)
+            msg = can.Message(
+                arbitration_id=arbitration_id,
+                data=data,
+                is_extended_id=False,
+                is_fd=True,
+                bitrate_switch=True,
+            )
+        else:
+            msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
         try:
             self.bus.send(msg, timeout=0.002)
         except can.CanError as error:
             return str(error) or type(error).__name__
         return None
+
+    def _send_syncs(self, now_s: float) -> None:
+        """The secured profile's sync frames, when due (a failed send is retried next time)."""
+        assert self.link is not None
+        for arbitration_id, data in self.link.syncs_due(now_s):
+            msg = can.Message(
+                arbitration_id=arbitration_id,
+                data=data,
+                is_extended_id=False,
+                is_fd=True,
+                bitrate_switch=True,
+            )
+            with contextlib.suppress(can.CanError):
+                self.bus.send(msg, timeout=0.002)
+
+    def _save_security(self, state: dict[str, object]) -> None:
+        path = self.config.security.state_path
+        if path is None or self.link is None:
+            return
+        try:
+            save_state(path, state)
+        except OSError as error:
+            log.warning("security: the freshness state cannot be saved to %s (%s)", path, error)
+            return
+        self.link.saved()
+
+    def _save_security_in_background(self) -> None:
+        """The send counters have used half their reserve: save them (copied here, written
+        off the loop's thread)."""
+        saver = self._security_saver
+        if self.link is None or (saver is not None and saver.is_alive()):
+            return
+        self._security_saver = threading.Thread(
+            target=self._save_security,
+            args=(self.link.state(),),
+            name="security-save",
+            daemon=True,
+        )
+        self._security_saver.start()
 
     # ------------------------------------------------------------------ helpers
     def _sleep_until(self, deadline: float) -> float:
@@ -560,6 +705,10 @@ class CruiseService:
             saver.join(5.0)
         if self.config.compensation.state_path is not None and self.config.compensation.enabled:
             self._save_calibration(self.cruise.calibration.state())
+        if self.link is not None:
+            if self._security_saver is not None:
+                self._security_saver.join(5.0)
+            self._save_security(self.link.state())
         if self.journal is not None:
             self.journal.close(reason=why, ticks=self.stats.ticks, overruns=self.stats.overruns)
         if self._notifier is not None:

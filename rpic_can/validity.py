@@ -35,7 +35,14 @@ from typing import Any, Generic, TypeVar
 import can
 from pydantic import Field
 
-from rpic_can.codec import COUNTER_MODULUS, Codec, DecodedFrame, FrameRejected, Reason
+from rpic_can.codec import (
+    AUTHENTICATION_REASONS,
+    COUNTER_MODULUS,
+    Codec,
+    DecodedFrame,
+    FrameRejected,
+    Reason,
+)
 from rpic_can.section import Section
 
 __all__ = [
@@ -352,6 +359,27 @@ class Receiver:
             return self._bad(track, Reason.COUNTER)
         self._good(track, frame, timestamp_s)
         return None
+
+    def reject(self, arbitration_id: int, reason: Reason, timestamp_s: float) -> None:
+        """Count a frame the secured receive path dropped before decoding (its authenticator
+        or freshness failed, its id was locked out or over budget, or it had not the secured
+        frame's length).
+
+        Such a frame says nothing about the sender it claims to be — a spoofer sends them — so
+        it leaves the message's debounce alone: a sensor whose genuine frames stop arriving
+        goes stale and leaves the fusion like a silent one, never as a liar to out-vote.
+
+        Raises:
+            ValueError: ``reason`` is not an authentication reason.
+        """
+        if reason not in AUTHENTICATION_REASONS and reason is not Reason.LENGTH:
+            raise ValueError(f"reason: {reason!r} is not an authentication reason or length")
+        if self._last_any_s is None or timestamp_s > self._last_any_s:
+            self._last_any_s = timestamp_s
+        track = self._tracks.get(arbitration_id)
+        if track is not None:
+            track.counts[reason] += 1
+        self._totals[reason] += 1
 
     def feed_message(self, message: can.Message) -> Reason | None:
         """:meth:`feed` for a ``can.Message`` (its ``timestamp`` is the receive time).

@@ -11,6 +11,14 @@ Transport faults, injected beside the genuine traffic:
   records the genuine frames of a message and sends each again ``--delay-s`` later: stale
   values with stale counters beside the live ones.
 
+and a node without keys that impersonates sensors:
+
+* ``spoof`` — right behind each genuine frame of the four wheels and the GNSS, ``--copies``
+  frames of its own with the speeds moved by ``--offset`` (reached over ``--ramp-s``): right
+  layout, CRC and the next alive counter (:mod:`sim.spoofer`). ``--secured``: as CAN FD frames
+  of the secured profile, the genuine freshness plus one and a random authenticator (it has no
+  key).
+
 (A compromised *sensor* — well-formed frames with false values — is the vehicle ECU's
 ``--attack SENSOR:KIND:MAG``: the false values come from the sensor's own ECU, so the frames are
 in sequence and pass every transport check, which is the point.)
@@ -28,11 +36,13 @@ from collections import deque
 import can
 
 from rpic_can.codec import COUNTER_MODULUS, Codec
-from sim.cli import HelpFormatter, float_above, float_at_least, open_bus
+from rpic_can.secoc import SecuredLayout, SecurityConfig
+from sim.cli import HelpFormatter, UsageError, float_above, float_at_least, int_at_least, open_bus
+from sim.spoofer import Spoofer
 
 __all__ = ["DelayLine", "register", "run"]
 
-KINDS = ("bad-crc", "repeat-counter", "flood", "delay")
+KINDS = ("bad-crc", "repeat-counter", "flood", "delay", "spoof")
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -88,6 +98,33 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default=0.5,
         metavar="S",
         help="delay: how late frames come again, s (finite, > 0)",
+    )
+    p.add_argument(
+        "--offset",
+        type=float,
+        default=-3.0,
+        metavar="MPS",
+        help="spoof: added to every speed, m/s (finite, |offset| <= 50)",
+    )
+    p.add_argument(
+        "--copies",
+        type=int_at_least(1),
+        default=3,
+        metavar="N",
+        help="spoof: frames sent behind each genuine one (3: three times the sensors' rate)",
+    )
+    p.add_argument(
+        "--ramp-s",
+        type=float_at_least(0.0),
+        default=3.0,
+        metavar="S",
+        help="spoof: the offset is reached over this long (0: at once), s",
+    )
+    p.add_argument(
+        "--secured",
+        action="store_true",
+        help="spoof: CAN FD frames of the secured profile (the daemon's default [security] "
+        "layout), with a random authenticator",
     )
     p.set_defaults(func=run)
 
@@ -197,6 +234,17 @@ def _run_inject(
     return sent, failed
 
 
+def _run_spoof(args: argparse.Namespace, bus: can.BusABC, stop: threading.Event) -> tuple[int, int]:
+    layout = SecuredLayout.of(SecurityConfig(mode="secoc")) if args.secured else None
+    spoofer = Spoofer(bus, args.offset, copies=args.copies, layout=layout, ramp_s=args.ramp_s)
+    notifier = can.Notifier(bus, [spoofer], timeout=0.05)
+    try:
+        stop.wait(args.duration)
+    finally:
+        notifier.stop()
+    return spoofer.sent, 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Inject until ``--duration`` or a signal; 2 on a bad input or a bus that will not open."""
     stop, go = threading.Event(), threading.Event()
@@ -205,7 +253,9 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
         go.set()
 
-    bus = open_bus(args.interface, args.channel)
+    if not (math.isfinite(args.offset) and abs(args.offset) <= 50.0):
+        raise UsageError(f"--offset: expected a finite speed within ±50 m/s, got {args.offset}")
+    bus = open_bus(args.interface, args.channel, **({"fd": True} if args.secured else {}))
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, on_stop)
     signal.signal(signal.SIGUSR1, lambda *_: go.set())
@@ -218,6 +268,8 @@ def run(args: argparse.Namespace) -> int:
         print("attack: injecting", flush=True)
         if args.kind == "delay":
             run_kind = _run_delay
+        elif args.kind == "spoof":
+            run_kind = _run_spoof
         elif args.kind == "flood" and args.rate_hz != math.inf and args.interface == "socketcan":
             run_kind = _run_cyclic_flood
         else:

@@ -18,6 +18,9 @@ from pathlib import Path
 import can
 
 from rpic_can.codec import Codec
+from rpic_can.keys import KeyFileError, load_key_file
+from rpic_can.secoc import SecurityConfig
+from rpic_can.secure_bus import SecureLink, sync_id
 from sim.cli import HelpFormatter, UsageError, float_above, float_at_least, int_at_least, open_bus
 from sim.demo import demo_script, parse_attack
 from sim.ecu import (
@@ -111,6 +114,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         f"{' '.join(ATTACK_KINDS)} (bias in m/s, ramp in m/s per s, gaussian: std in m/s >= 0, "
         "scale: a factor)",
     )
+    p.add_argument(
+        "--secoc-key",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="speak the secured profile (CAN FD, the daemon's default [security] layout) with "
+        "this key file: sign every frame, verify the torque request (docs/security.md)",
+    )
     p.set_defaults(func=run)
 
 
@@ -155,6 +166,19 @@ def _ecu(args: argparse.Namespace) -> VehicleEcu:
         silence = tuple(_parse_silence(text) for text in args.silence)
     except ValueError as error:
         raise UsageError(str(error)) from None
+    link = None
+    if args.secoc_key is not None:
+        try:
+            slots = load_key_file(args.secoc_key)
+        except KeyFileError as error:
+            raise UsageError(f"--secoc-key: {error}") from None
+        link = SecureLink(
+            SecurityConfig(mode="secoc"),
+            Codec(),
+            slots,
+            receives=("TORQUE_REQUEST",),
+            sends=VehicleEcu.OUTPUTS,
+        )
     return VehicleEcu(
         script,
         noise=SensorNoise(),
@@ -162,6 +186,7 @@ def _ecu(args: argparse.Namespace) -> VehicleEcu:
         seed=args.seed,
         request_timeout_s=args.request_timeout,
         silence=silence,
+        link=link,
     )
 
 
@@ -174,7 +199,11 @@ def run(args: argparse.Namespace) -> int:
     only_requests: list[can.typechecking.CanFilter] = [
         {"can_id": request_id, "can_mask": 0x7FF, "extended": False}
     ]
-    bus = open_bus(args.interface, args.channel, can_filters=only_requests)
+    fd: dict[str, bool] = {}
+    if ecu.link is not None:
+        only_requests.append({"can_id": sync_id(request_id), "can_mask": 0x7FF, "extended": False})
+        fd["fd"] = True
+    bus = open_bus(args.interface, args.channel, can_filters=only_requests, **fd)
     try:
         try:
             truth = (
@@ -205,5 +234,8 @@ def run(args: argparse.Namespace) -> int:
             run_realtime(ecu, bus, args.duration, stop=stop, tick_s=args.tick)
     finally:
         bus.shutdown()
+    if ecu.link is not None:
+        rejected = ", ".join(f"{k}={v}" for k, v in sorted(ecu.rejected_requests.items()))
+        print(f"vehicle: torque requests rejected: {rejected or 'none'}", flush=True)
     print("vehicle: stopped", flush=True)
     return 0

@@ -39,6 +39,7 @@ import can
 import numpy as np
 
 from rpic_can.codec import COUNTER_MODULUS, Codec
+from rpic_can.secure_bus import SecureLink
 from sim.sensor_model import (
     HonestSensors,
     draw_tyre_errors,
@@ -229,8 +230,11 @@ class VehicleEcu:
         seed: int = 0,
         request_timeout_s: float = REQUEST_TIMEOUT_S,
         silence: tuple[tuple[str, float], ...] = (),
+        link: SecureLink | None = None,
     ) -> None:
-        """``silence``: (message name, from time s) pairs: that message is not sent any more."""
+        """``silence``: (message name, from time s) pairs: that message is not sent any more.
+        ``link``: the secured profile (the ECU signs what it sends and verifies the torque
+        request; :mod:`rpic_can.secure_bus`), None for the classic one."""
         if not request_timeout_s > 0:
             raise ValueError(f"request_timeout_s: must be > 0, got {request_timeout_s}")
         self.request_timeout_s = request_timeout_s
@@ -272,6 +276,10 @@ class VehicleEcu:
         # (time s, true speed m/s) back to gnss_latency_s ago, for the lagging GNSS
         self._speed_history: deque[tuple[float, float]] = deque([(0.0, self.vehicle.speed_mps)])
         self.applied_request = False
+        self.link = link
+        self.rejected_requests: dict[str, int] = {}
+        """Torque-request frames dropped by the secured profile, by reason (a powertrain
+        ignores a request it cannot authenticate, and counts it)."""
 
     # ---------------------------------------------------------------- inputs
     def on_torque_request(self, active: bool, torque_nm: float, now_s: float) -> None:
@@ -280,6 +288,16 @@ class VehicleEcu:
 
     def on_frame(self, arbitration_id: int, data: bytes, now_s: float) -> None:
         """Take a frame off the bus; only TORQUE_REQUEST matters to the vehicle."""
+        if self.link is not None:
+            verdict = self.link.receive(arbitration_id, data, now_s)
+            if verdict is None:
+                return  # a genuine sync
+            if not isinstance(verdict, bytes):
+                self.rejected_requests[verdict.value] = (
+                    self.rejected_requests.get(verdict.value, 0) + 1
+                )
+                return
+            data = verdict
         if arbitration_id != self.codec.spec("TORQUE_REQUEST").frame_id:
             return
         try:
@@ -498,6 +516,9 @@ class VehicleEcu:
     def frames_due(self, skip: frozenset[str] = frozenset()) -> Iterator[can.Message]:
         """Frames whose cycle time has come at the current time (counters and CRCs set)."""
         skip = skip | {name for name, since in self.silence if self.time_s >= since}
+        if self.link is not None:
+            for arbitration_id, data in self.link.syncs_due(self.time_s):
+                yield _fd_message(arbitration_id, data)
         for name in self.OUTPUTS:
             spec = self.codec.spec(name)
             period = spec.period_s
@@ -509,7 +530,11 @@ class VehicleEcu:
                 continue
             counter = self._counters.get(name, 0)
             self._counters[name] = (counter + 1) % COUNTER_MODULUS
-            yield self.codec.encode_message(name, self._signals(name), counter)
+            message = self.codec.encode_message(name, self._signals(name), counter)
+            if self.link is not None:
+                data = self.link.secure(message.arbitration_id, bytes(message.data))
+                message = _fd_message(message.arbitration_id, data)
+            yield message
 
     def truth(self) -> dict[str, float]:
         """Ground truth now, for logs and tests."""
@@ -528,6 +553,16 @@ class VehicleEcu:
             "yaw_rate_rps": self.yaw_rate_rps,
             "curvature_per_m": self.curvature_per_m,
         }
+
+
+def _fd_message(arbitration_id: int, data: bytes) -> can.Message:
+    return can.Message(
+        arbitration_id=arbitration_id,
+        data=data,
+        is_extended_id=False,
+        is_fd=True,
+        bitrate_switch=True,
+    )
 
 
 def run_realtime(

@@ -123,9 +123,7 @@ def run_on_car(
     trace = ride_trace(rows, config.loop.tick_s)
     designed = [r.result for r in rows if r.result.designed]
     governed = sum(1 for r in designed if r.governed)
-    faults = tuple(
-        sorted({r.result.fault.name for r in rows if r.result.fault.name != "NONE"})
-    )
+    faults = tuple(sorted({r.result.fault.name for r in rows if r.result.fault.name != "NONE"}))
     return FleetRun(
         controller=controller,
         car=car.name,

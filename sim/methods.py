@@ -163,7 +163,6 @@ class Method:
         status = self._pic.status
         return ControlOutput(u, design.alpha, design.bound, _status_name(status), th)
 
-
     def _control_vehicle(
         self,
         fused: FusedState,

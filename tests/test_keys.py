@@ -140,3 +140,27 @@ def test_keygen_makes_rotates_and_derives_without_ever_printing_a_key(
     assert key_check_value(rotated.current) in text
     assert "not a message of the DBC" in printed.err and "needs --out" in printed.err
     assert "Traceback" not in text
+
+
+def test_check_config_checks_the_key_without_printing_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from rpic_can import cli
+
+    key = tmp_path / "secoc.key"
+    slots = write_key_file(key)
+    config = tmp_path / "rpic-can.toml"
+    config.write_text(
+        f'[bus]\ninterface = "virtual"\nchannel = "x"\n\n'
+        f'[security]\nmode = "secoc"\nkey_file = "{key}"\n'
+    )
+    assert cli.main(["check-config", str(config)]) == 0
+    out = capsys.readouterr().out
+    assert f"key kcv {key_check_value(slots.current)}" in out and slots.current.hex() not in out
+    key.chmod(0o644)
+    assert cli.main(["check-config", str(config)]) == 2
+    err = capsys.readouterr().err
+    assert "run would not start" in err and "lets group or others at the key" in err
+    key.unlink()
+    assert cli.main(["check-config", str(config)]) == 2
+    assert "no such key file" in capsys.readouterr().err

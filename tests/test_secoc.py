@@ -169,7 +169,7 @@ def test_a_frame_without_the_key_is_dropped_as_mac_and_repeated_failures_lock_th
 def test_a_spoofer_at_three_times_the_rate_loses_every_frame_and_the_sender_none() -> None:
     """The issue's spoof, on one id: 100 genuine frames/s, 300 forged ones between them, for
     10 s. Every forged frame is dropped as ``mac``, every genuine one accepted; the lockout never
-    trips (each genuine frame clears the count) and the budget (4x the rate) is never short."""
+    trips (each genuine frame clears the count) and the budget (8x the rate) is never short."""
     v = make(rate_hz=100.0)
     synced(v, 7)
     genuine_ok = forged = 0
@@ -190,7 +190,7 @@ def test_a_spoofer_at_three_times_the_rate_loses_every_frame_and_the_sender_none
 
 
 def test_a_flood_of_forgeries_is_verified_at_most_at_the_budgets_rate() -> None:
-    """A guesser sending 50x the message's rate gets at most 4x of it verified: the rest is
+    """A guesser sending 50x the message's rate gets at most 8x of it verified: the rest is
     dropped unverified (as a flood would drown the bus anyway); alone on the id it is locked
     out as well."""
     config = SecurityConfig(mode="secoc", lockout_failures=10_000)
@@ -200,7 +200,9 @@ def test_a_flood_of_forgeries_is_verified_at_most_at_the_budgets_rate() -> None:
     for i in range(int(seconds * rate)):
         v.verify(WHEELS_ID, frame(8 + i % 500, v.layout, key=OTHER_KEY), 0.1 + i / rate)
     verified = v.verified(WHEELS_ID) - 1  # the sync
-    assert 4 * 100 * seconds <= verified <= 4 * 100 * seconds + 40 + 1
+    budget = config.verify_budget_factor * 100
+    assert config.verify_budget_factor == 8.0  # the default
+    assert budget * seconds <= verified <= budget * seconds + 0.1 * budget + 1
     assert v.counts(WHEELS_ID)["budget"] == seconds * rate - verified
     alone = make(SecurityConfig(mode="secoc"), rate_hz=100.0)
     synced(alone, 7)

@@ -358,6 +358,8 @@ def guest_script(
     ]
     for ch in channels:
         lines.append(f"  ip link add dev {q(ch)} type vcan")
+        # CAN FD's MTU (72): the secured profile's frames are FD; classic frames pass as before.
+        lines.append(f"  ip link set dev {q(ch)} mtu 72")
         lines.append(f"  ip link set up {q(ch)}")
     lines += [
         "  ip -details link show type vcan",

@@ -201,10 +201,13 @@ def unit_nice() -> int:
     return int(match.group(1))
 
 
-def start_daemon(tmp_path: Path, channel: str, journal: Path | None = None) -> Process:
-    """``rpic-can run`` with the HIL configuration; returns once its loop runs."""
+def start_daemon(
+    tmp_path: Path, channel: str, journal: Path | None = None, extra_toml: str = ""
+) -> Process:
+    """``rpic-can run`` with the HIL configuration (and ``extra_toml`` appended: a section
+    the HIL configuration does not have); returns once its loop runs."""
     config = tmp_path / "hil.toml"
-    config.write_text(hil_config(channel, journal))
+    config.write_text(hil_config(channel, journal) + extra_toml)
     run = [str(RPIC_CAN), "run", "--config", str(config)]
     daemon = Process(["nice", "-n", str(unit_nice()), *run], tmp_path / "daemon.log")
     try:
