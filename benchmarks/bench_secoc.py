@@ -4,22 +4,38 @@ Prints µs per frame (median of repeats, hot loop) for: the codec's decode of a 
 (what the receive path pays today), signing a frame, verifying a genuine frame, and dropping a
 forged one (its authenticator, then the replay check one and two counter wraps back: three
 CMACs), with the default layout (32-bit authenticator, 16-bit freshness). Issue 14's target:
-verify <= 20 µs per frame on this machine. The whole daemon's growth (target <= 10 % at
-100 Hz) is for when the receive path verifies (it does not yet: docs/security.md).
+verify <= 20 µs per frame on this machine. Then (``--service-s``, default 20) the daemon at
+100 Hz against the simulated car on the virtual bus, once classic and once secured (the car
+signing and verifying too), interleaved twice: the process's CPU per tick (daemon, car and
+receive threads), the loop thread's, and their ratio secured / classic. Target: the daemon's
+CPU grows by <= 10 %. The car's signing is in the process figure; the loop thread's is the
+daemon's alone.
 
-    .venv/bin/python benchmarks/bench_secoc.py [--frames 20000]
+    .venv/bin/python benchmarks/bench_secoc.py [--frames 20000] [--service-s 20]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
+import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
+
+import can
 
 from rpic_can.codec import Codec
+from rpic_can.config import ServiceConfig
+from rpic_can.keys import load_key_file, write_key_file
+from rpic_can.sdnotify import Notifier
 from rpic_can.secoc import SecuredLayout, SecurityConfig, Signer, Verifier, secure, secure_sync
+from rpic_can.secure_bus import SecureLink
+from rpic_can.service import CruiseService
+from sim.demo import demo_script
+from sim.ecu import VehicleEcu, realtime_in_background
 
 KEY, FORGER_KEY = bytes(range(16)), bytes(range(16, 32))
 BASE = 1_000_000
@@ -41,6 +57,9 @@ def per_call_us(fn: Callable[[int], object], count: int, repeats: int = 5) -> fl
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=20_000, help="frames per timed loop")
+    parser.add_argument(
+        "--service-s", type=float, default=20.0, help="s of each service run (0: none)"
+    )
     args = parser.parse_args()
     n = args.frames
 
@@ -86,6 +105,8 @@ def main() -> int:
         f"(target <= 20 µs; {verify_us / decode_us:.1f}x a decode)"
     )
     print(f"  drop a forged frame (three CMACs)               {drop_us:6.2f} µs")
+    if args.service_s > 0:
+        service_comparison(args.service_s)
     if accepted != BASE + n * repeats or loose.counts(spec.frame_id) != {"mac": n * 5}:
         print(
             f"  ERROR: {accepted - BASE} of {n * repeats} genuine frames accepted, forged "
@@ -94,6 +115,63 @@ def main() -> int:
         )
         return 1
     return 0
+
+
+def service_run(duration_s: float, secured: bool, key: Path) -> tuple[float, float, int]:
+    """(process CPU ms per tick, loop-thread CPU p50 µs, frames dropped) of one service run."""
+    channel = f"bench-secoc-{os.getpid()}-{int(secured)}"
+    settings: dict[str, object] = {"bus": {"interface": "virtual", "channel": channel}}
+    if secured:
+        settings["security"] = {"mode": "secoc", "key_file": str(key)}
+    config = ServiceConfig.model_validate(settings)
+    link = (
+        SecureLink(
+            config.security,
+            Codec(),
+            load_key_file(key),
+            receives=("TORQUE_REQUEST",),
+            sends=VehicleEcu.OUTPUTS,
+        )
+        if secured
+        else None
+    )
+    ecu_bus = can.Bus(interface="virtual", channel=channel)
+    service = CruiseService(config, notifier=Notifier({}))
+    try:
+        with realtime_in_background(VehicleEcu(demo_script(), link=link), ecu_bus, duration_s + 1):
+            cpu0 = time.process_time()
+            service.run(duration_s)
+            cpu = time.process_time() - cpu0
+    finally:
+        ecu_bus.shutdown()
+    ticks = max(service.stats.ticks, 1)
+    loop_us = statistics.median(service.stats.tick_cpu_s) * 1e6
+    totals = service.receiver.counters().totals
+    dropped = sum(totals.get(r, 0) for r in ("mac", "freshness", "lockout", "budget"))
+    return 1e3 * cpu / ticks, loop_us, dropped
+
+
+def service_comparison(duration_s: float) -> None:
+    with tempfile.TemporaryDirectory(prefix="bench-secoc-") as tmp:
+        key = Path(tmp) / "secoc.key"
+        write_key_file(key)
+        runs: dict[bool, list[tuple[float, float, int]]] = {False: [], True: []}
+        for secured in (False, True, False, True):
+            runs[secured].append(service_run(duration_s, secured, key))
+    print(f"the daemon at 100 Hz with the simulated car, {duration_s:g} s per run, 2 runs each:")
+    for secured, label in ((False, "classic"), (True, "secured")):
+        process = statistics.mean(r[0] for r in runs[secured])
+        loop = statistics.mean(r[1] for r in runs[secured])
+        dropped = sum(r[2] for r in runs[secured])
+        print(
+            f"  {label:8s} process CPU {process:5.2f} ms/tick, loop thread p50 {loop:5.0f} µs"
+            f" ({dropped} frames dropped)"
+        )
+    ratio = statistics.mean(r[0] for r in runs[True]) / statistics.mean(r[0] for r in runs[False])
+    print(
+        f"  secured / classic, process CPU: {ratio:.2f} (target <= 1.10 for the daemon; the "
+        "car's signing is in this figure too)"
+    )
 
 
 if __name__ == "__main__":

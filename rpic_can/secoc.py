@@ -30,12 +30,15 @@ Guessing an authenticator is what a short one invites, so verifications are limi
   token is dropped unverified as ``budget``. Genuine traffic with a spoofer at three times its
   rate fits the budget with room for bursts; any faster sender can only be guessing (or
   flooding, which a bus always allows);
-- a **lockout**: ``lockout_failures`` authenticators in a row that do not verify on one id lock
-  it for ``lockout_s``; every frame of it is then dropped as ``lockout`` without a look. The
-  genuine sender's frames interleave with a spoofer's and each one that verifies clears the
-  count, so the lockout trips only when nothing genuine arrives — a spoofer alone on a silent
-  sensor, or one that outpaces the sender many times. It ends by itself after ``lockout_s``
-  (the recovery: nothing to do; the log and the counters say it happened).
+- a **lockout**: ``lockout_failures`` authenticators in a row that do not verify on one id,
+  when nothing from that id has verified for ``lockout_quiet_s``, lock it for ``lockout_s``;
+  every frame of it is then dropped as ``lockout`` without a look. While the genuine sender is
+  heard — its frames keep verifying — a spoofer's failures, however many in a row, lock
+  nothing out: a lockout then would drop the genuine frames too and hand the attacker the
+  denial of service it could not get otherwise, and the budget already bounds its guesses. So
+  the lockout trips only when nothing genuine arrives: a spoofer alone on a silent sensor. It
+  ends by itself after ``lockout_s`` (the recovery: nothing to do; the counters say it
+  happened).
 
 With the defaults (32 bits, about 800 verifications/s) a guess succeeds with probability 2⁻³² and
 a first success is expected after about 2 months of guessing at the budget's full rate on one
@@ -126,6 +129,9 @@ class SecurityConfig(Section):
     """Verifications allowed per id, as a multiple of the message's own frame rate."""
     lockout_s: float = Field(5.0, gt=0.0, le=3600.0)
     """How long a locked-out id's frames are dropped unverified, s."""
+    lockout_quiet_s: float = Field(0.5, gt=0.0, le=60.0)
+    """A lockout trips only when nothing from the id has verified for this long, s (a live
+    sender is never locked out with its spoofer)."""
     sync_period_s: float = Field(1.0, gt=0.0, le=60.0)
     """How often each sender sends its sync frame, s."""
     counter_reserve: int = Field(65_536, ge=1)
@@ -363,6 +369,7 @@ class _Peer:
     failures: int = 0  # authenticators in a row that did not verify
     locked_until_s: float = float("-inf")
     lockouts: int = 0
+    accepted_at_s: float = float("-inf")  # when a frame of this id last verified
     counts: dict[str, int] = field(default_factory=dict)
     budget_per_s: float = math.inf  # verifications per second (the token bucket's refill)
     capacity: float = math.inf  # the bucket's size
@@ -492,7 +499,7 @@ class Verifier:
             if peer.last is not None and claimed <= peer.last:
                 detail = f"sync {claimed} not after {peer.last}"
                 return self._drop(peer, "freshness", claimed, detail)
-            return self._accept(peer, pdu, claimed)
+            return self._accept(peer, pdu, claimed, now_s)
         if peer.last is None:
             return self._drop(
                 peer, "freshness", None, "no freshness value accepted yet: waiting for a sync"
@@ -502,7 +509,7 @@ class Verifier:
         if ahead <= self.config.acceptance_window and self._genuine(
             frame_id, data_id, pdu, candidate, mac
         ):
-            return self._accept(peer, pdu, candidate)
+            return self._accept(peer, pdu, candidate, now_s)
         # Not acceptable as the next frame: a genuine old one (a replay, a duplicate), or a
         # forgery? Only a frame that already failed pays for these tries.
         modulus = 1 << layout.freshness_bits
@@ -546,9 +553,10 @@ class Verifier:
                 return True
         return False
 
-    def _accept(self, peer: _Peer, pdu: bytes, freshness: int) -> Verdict:
+    def _accept(self, peer: _Peer, pdu: bytes, freshness: int, now_s: float) -> Verdict:
         peer.last = freshness
         peer.failures = 0
+        peer.accepted_at_s = now_s
         return Verdict(pdu, None, freshness)
 
     def _drop(self, peer: _Peer, reason: Reason, fv: int | None, detail: str) -> Verdict:
@@ -560,7 +568,8 @@ class Verifier:
     ) -> Verdict:
         """An authenticator that did not verify: counted toward the lockout."""
         peer.failures += 1
-        if peer.failures >= self.config.lockout_failures:
+        quiet = now_s - peer.accepted_at_s >= self.config.lockout_quiet_s
+        if peer.failures >= self.config.lockout_failures and quiet:
             peer.failures = 0
             peer.locked_until_s = now_s + self.config.lockout_s
             peer.lockouts += 1

@@ -370,7 +370,7 @@ class Receiver:
         goes stale and leaves the fusion like a silent one, never as a liar to out-vote.
 
         Raises:
-            ValueError: ``reason`` is not an authentication reason.
+            ValueError: ``reason`` is neither an authentication reason nor ``length``.
         """
         if reason not in AUTHENTICATION_REASONS and reason is not Reason.LENGTH:
             raise ValueError(f"reason: {reason!r} is not an authentication reason or length")

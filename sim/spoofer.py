@@ -5,9 +5,10 @@ its own on the same id, with the speeds moved by ``offset_mps``. Everything a no
 can get right, it gets right: the DBC is no secret, so the payload is well formed, the E2E CRC
 matches, and the alive counter is the genuine one's successor. On the classic profile its frames
 are therefore the ones the receiver takes — each genuine frame after it looks like a repeated
-counter — and it takes over the fused speed. On the secured profile it copies the truncated
-freshness of the genuine frame, plus one, but it cannot compute the authenticator: it sends
-random bytes there.
+counter — and it takes over the fused speed. On the secured profile it claims a freshness
+value ``lead`` frames ahead of the genuine frame's (a fresh one even when it answers late: a
+stale one would be refused before its authenticator is looked at), but it cannot compute the
+authenticator: it sends random bytes there.
 """
 
 from __future__ import annotations
@@ -43,6 +44,10 @@ class Spoofer(can.Listener):
         ramp_s: the lie grows from 0 to ``offset_mps`` over this long from the first frame the
             spoofer hears (a step of all five sensors at once is a jump no car makes: the
             daemon's estimator faults on it), s; 0: at once.
+        lead: secured profile: how many frames ahead of the genuine frame's freshness its
+            first forged frame claims to be (the next ones count on from there). Far enough
+            ahead to be fresh even when the spoofer answers late (in the emulated VM it lagged
+            by more than 8 frames), and within the receiver's acceptance window.
         layout: the secured profile's layout, or None for the classic profile.
         messages: the messages to impersonate (default: all four wheels and the GNSS).
     """
@@ -56,10 +61,12 @@ class Spoofer(can.Listener):
         layout: SecuredLayout | None = None,
         messages: Iterable[str] = tuple(SPEED_SIGNALS),
         ramp_s: float = 0.0,
+        lead: int = 100,
     ) -> None:
         self.bus = bus
         self.offset_mps = offset_mps
         self.ramp_s = ramp_s
+        self.lead = lead
         self._first_s: float | None = None
         self.copies = copies
         self.layout = layout
@@ -104,11 +111,12 @@ class Spoofer(can.Listener):
                     self.sent += 1
 
     def _secured(self, pdu: bytes, genuine: bytes, k: int) -> bytes:
-        """``pdu`` with the genuine frame's freshness plus ``k + 1`` and a random authenticator."""
+        """``pdu`` with the genuine frame's freshness plus ``lead + k`` and a random
+        authenticator."""
         layout = self.layout
         assert layout is not None
         start = 8
         fv = int.from_bytes(genuine[start : start + layout.fv_bytes], "big")
-        fv = (fv + 1 + k) % (1 << layout.freshness_bits)
+        fv = (fv + self.lead + k) % (1 << layout.freshness_bits)
         body = pdu + fv.to_bytes(layout.fv_bytes, "big") + secrets.token_bytes(layout.mac_bytes)
         return body + bytes(layout.length - len(body))

@@ -150,7 +150,7 @@ def test_a_frame_without_the_key_is_dropped_as_mac_and_repeated_failures_lock_th
     config = SecurityConfig(mode="secoc", lockout_failures=5, lockout_s=2.0)
     v = make(config)
     synced(v, 10)
-    for i in range(4):
+    for i in range(4):  # the genuine sender silent since its sync at 0 s
         forged = v.verify(WHEELS_ID, frame(11 + i, v.layout, key=OTHER_KEY), 1.0)
         assert forged.reason == "mac", forged
     locking = v.verify(WHEELS_ID, frame(20, v.layout, key=OTHER_KEY), 1.0)
@@ -206,9 +206,26 @@ def test_a_flood_of_forgeries_is_verified_at_most_at_the_budgets_rate() -> None:
     assert v.counts(WHEELS_ID)["budget"] == seconds * rate - verified
     alone = make(SecurityConfig(mode="secoc"), rate_hz=100.0)
     synced(alone, 7)
-    for i in range(20):
-        alone.verify(WHEELS_ID, frame(8 + i, v.layout, key=OTHER_KEY), 0.1 + i * 0.01)
+    for i in range(20):  # the genuine sender silent since its sync at 0 s
+        alone.verify(WHEELS_ID, frame(8 + i, v.layout, key=OTHER_KEY), 1.0 + i * 0.01)
     assert alone.lockouts(WHEELS_ID) == 1 and alone.counts(WHEELS_ID)["lockout"] == 4
+
+
+def test_bursts_of_forgeries_never_lock_out_a_sender_that_is_heard() -> None:
+    """A spoofer that answers late sends its frames in bursts (40 in a row here, between two
+    genuine frames 0.1 s apart): while the genuine frames keep verifying the id is not locked
+    out, which would drop them too and hand the spoofer a denial of service."""
+    v = make(SecurityConfig(mode="secoc", lockout_failures=16), rate_hz=100.0)
+    synced(v, 7)
+    fv = 7
+    for burst in range(20):
+        t = 0.1 * burst
+        fv += 1
+        assert v.verify(WHEELS_ID, frame(fv, v.layout), t).ok
+        for k in range(40):
+            lie = frame(fv + 1 + k, v.layout, key=OTHER_KEY)
+            assert v.verify(WHEELS_ID, lie, t + 0.001 * (k + 1)).reason == "mac"
+    assert v.lockouts(WHEELS_ID) == 0 and v.counts(WHEELS_ID) == {"mac": 800}
 
 
 def test_a_tampered_payload_padding_or_length_never_verifies() -> None:

@@ -212,8 +212,8 @@ def test_the_simulated_powertrain_ignores_a_torque_request_it_cannot_authenticat
 @pytest.mark.parametrize("secured", [False, True])
 def test_the_spoofer_answers_each_genuine_frame_with_well_formed_lies(secured: bool) -> None:
     """What ``sim attack --kind spoof`` sends: behind one genuine front-wheel frame, ``copies``
-    frames with the next counters and the speeds moved; secured, on CAN FD with the genuine
-    freshness plus one and an authenticator that does not verify."""
+    frames with the next counters and the speeds moved; secured, on CAN FD with a freshness a
+    few frames ahead of the genuine one and an authenticator that does not verify."""
     import argparse
     import time
 
@@ -262,7 +262,7 @@ def test_the_spoofer_answers_each_genuine_frame_with_well_formed_lies(secured: b
         assert frame.signals["SPEED_FR"] == pytest.approx(17.5)
         if secured:
             low = int.from_bytes(bytes(msg.data[8:10]), "big")
-            assert low == (int.from_bytes(data[8:10], "big") + 1 + k) % 2**16
+            assert low == (int.from_bytes(data[8:10], "big") + 100 + k) % 2**16  # fresh
     if secured:
         assert receiver.receive(front.frame_id, data, 0.1) == pdu
         for msg in forged:

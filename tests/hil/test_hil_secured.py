@@ -20,6 +20,7 @@ import pytest
 
 from hil.harness import (
     STEADY_SCRIPT,
+    TICK_S,
     Process,
     assert_holds,
     assert_not_starved,
@@ -70,8 +71,11 @@ def spoofed_drive(
         attacker.wait_for("attack: injecting", 60.0)
         spoof_at = time.monotonic()
         assert attacker.finish(SPOOF_FOR_S + 120) == 0
-        assert vehicle.finish(DRIVE_S + 120) == 0
+        time.sleep(2.0)
+        # Stopped while the car still drives (a car that stops sending faults the daemon,
+        # which is not what these drives judge).
         daemon_rc = daemon.stop(signal.SIGTERM)
+        assert vehicle.finish(DRIVE_S + 120) == 0
     finally:
         kill_leftovers(daemon, attacker, vehicle)
     assert daemon_rc == 0, "".join(daemon.lines)
@@ -88,21 +92,21 @@ def sent_by(attacker: Process) -> int:
 
 @pytest.mark.vcan
 def test_on_the_classic_bus_the_spoofers_lie_reaches_the_car(tmp_path: Path, channel: str) -> None:
-    _, truth, daemon, _, attacker, spoof_at = spoofed_drive(tmp_path, channel, False)
+    entries, truth, _, _, attacker, spoof_at = spoofed_drive(tmp_path, channel, False)
     assert sent_by(attacker) > 0
-    log = "".join(daemon.lines)
-    faulted = "-> FAULT" in log
+    end = spoof_at + SPOOF_FOR_S
     # The car, fooled into believing it is slow, runs away from its set speed ...
-    late = [
-        r["speed_mps"]
-        for r in truth
-        if spoof_at + LIE_RAMP_S + 4.0 <= r["time_s"] <= spoof_at + SPOOF_FOR_S
-    ]
-    ran_away = bool(late) and max(late) > SET_SPEED + 1.5
-    print(f"classic bus under the spoof: faulted {faulted}, fastest {max(late, default=0):.2f} m/s")
-    # ... or the spoofer's frames broke the counters and cruise faulted out: either way the
-    # attack reached the car (on the secured bus, below, neither happens).
-    assert ran_away or faulted, f"the spoof had no effect: the threat is not shown\n{log}"
+    late = [r["speed_mps"] for r in truth if spoof_at + LIE_RAMP_S <= r["monotonic_s"] <= end]
+    fastest = max(late, default=0.0)
+    # ... or the spoofer's frames break the counters and cruise faults out: either way the
+    # attack reached the car (on the secured bus, below, neither happens). Judged within the
+    # spoof only: the daemon is stopped while the car still drives.
+    faults = {e.fault.name for e in entries if spoof_at <= e.now_s <= end and e.fault.value}
+    print(f"classic bus under the spoof: faults {sorted(faults)}, fastest {fastest:.2f} m/s")
+    assert late, "no truth during the spoof"
+    assert fastest > SET_SPEED + 1.5 or faults, (
+        f"the spoof had no effect (fastest {fastest:.2f} m/s, no fault): the threat is not shown"
+    )
 
 
 @pytest.mark.vcan
@@ -117,12 +121,16 @@ def test_on_the_secured_bus_every_spoofed_frame_is_dropped_and_the_car_holds(
     assert sent > 0 and dropped.count("mac") >= 0.95 * sent, (sent, dropped[:10])
     assert set(dropped) == {"mac"}, sorted(set(dropped))
     assert "FAULT" not in log and "received frames by verdict" in log, log
-    engaged = [e for e in entries if e.now_s >= entries[0].now_s + SPOOF_AT_S - 4.0]
-    assert engaged and all(e.state is GateState.ENGAGED for e in engaged), log
-    hold = [
-        r["speed_mps"] for r in truth if spoof_at + 1.0 <= r["time_s"] <= spoof_at + SPOOF_FOR_S
-    ]
+    end = spoof_at + SPOOF_FOR_S
+    during = [e for e in entries if spoof_at <= e.now_s <= end]
+    assert len(during) > 100 and all(e.state is GateState.ENGAGED for e in during), log
+    hold = [r["speed_mps"] for r in truth if spoof_at + 1.0 <= r["monotonic_s"] <= end]
     assert_holds(hold, SET_SPEED, log)
-    assert "torque requests rejected: none" in "".join(vehicle.lines)
+    # The car rejects none of the daemon's requests but those it sent before the car heard its
+    # first sync (the car started after the daemon: it waits up to one sync period, 1 s).
+    rejected = re.search(r"torque requests rejected: (.*)", "".join(vehicle.lines))
+    assert rejected is not None, "".join(vehicle.lines)
+    waits = re.fullmatch(r"none|freshness=(\d+)", rejected.group(1).strip())
+    assert waits is not None and int(waits.group(1) or 0) <= 1.0 / TICK_S, rejected.group(1)
     replayed = replay_journal(tmp_path, tmp_path / "journal.jsonl")
     assert len(replayed) == len(entries)
