@@ -182,11 +182,14 @@ def input_messages(codec: Codec) -> tuple[str, ...]:
     return tuple(spec.name for spec in codec.specs if spec.name not in OWN_MESSAGES)
 
 
-def make_secure_link(config: ServiceConfig, codec: Codec) -> SecureLink | None:
+def make_secure_link(
+    config: ServiceConfig, codec: Codec, *, move_bad_state: bool = True
+) -> SecureLink | None:
     """The secured profile's link (``security.mode = "secoc"``), or None for the classic one:
     the key file read and checked (:mod:`rpic_can.keys`), the state of an earlier run restored
     (an unusable state file is moved aside to ``PATH.bad``: the link then waits for the
-    senders' syncs, as on a new vehicle).
+    senders' syncs, as on a new vehicle; with ``move_bad_state`` false it is left alone and
+    :class:`BadSecurityState` says why, for ``check-config``).
 
     Raises:
         ValueError: the key file cannot be used (the message names it and why).
@@ -211,6 +214,11 @@ def make_secure_link(config: ServiceConfig, codec: Codec) -> SecureLink | None:
                 state=state,
             )
         except ValueError as error:
+            if not move_bad_state:
+                raise BadSecurityState(
+                    f"security.state_path: {error}; run would move it aside and wait for the "
+                    "senders' syncs"
+                ) from None
             aside = move_aside(security.state_path)
             log.warning(
                 "security: the freshness state is not usable (%s); moved to %s, waiting for "
@@ -219,6 +227,10 @@ def make_secure_link(config: ServiceConfig, codec: Codec) -> SecureLink | None:
                 aside,
             )
     return SecureLink(security, codec, slots, receives=input_messages(codec), sends=OWN_MESSAGES)
+
+
+class BadSecurityState(ValueError):
+    """The freshness state file cannot be used (``run`` moves it aside and goes on)."""
 
 
 def open_bus(config: ServiceConfig, link: SecureLink | None = None) -> can.BusABC:
@@ -256,7 +268,11 @@ def preflight(config: ServiceConfig) -> list[str]:
     """
     codec = Codec()
     Receiver(codec, config.validity)
-    make_secure_link(config, codec)
+    state_warning = None
+    try:
+        make_secure_link(config, codec, move_bad_state=False)
+    except BadSecurityState as error:
+        state_warning = str(error)
     cruise = CruiseControl(config)
     cruise.warm_up()
     s = config.safety
@@ -270,6 +286,8 @@ def preflight(config: ServiceConfig) -> list[str]:
         why = file_path_problem(config.journal.path)
         if why is not None:
             warnings.append(f"journal: {why}; run goes on without it")
+    if state_warning is not None:
+        warnings.append(state_warning)
     return warnings
 
 
@@ -587,7 +605,8 @@ class CruiseService:
         return None
 
     def _send_syncs(self, now_s: float) -> None:
-        """The secured profile's sync frames, when due (a failed send is retried next time)."""
+        """The secured profile's sync frames, when due (a send that fails waits for the next
+        period: receivers that missed one take the next)."""
         assert self.link is not None
         for arbitration_id, data in self.link.syncs_due(now_s):
             msg = can.Message(

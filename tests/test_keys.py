@@ -164,3 +164,24 @@ def test_check_config_checks_the_key_without_printing_it(
     key.unlink()
     assert cli.main(["check-config", str(config)]) == 2
     assert "no such key file" in capsys.readouterr().err
+
+
+def test_check_config_leaves_an_unusable_freshness_state_where_it_is(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """check-config warns about a bad state file; only run moves it aside."""
+    from rpic_can import cli
+
+    key = tmp_path / "secoc.key"
+    write_key_file(key)
+    state = tmp_path / "freshness.json"
+    state.write_text('{"version": 99}')
+    config = tmp_path / "rpic-can.toml"
+    config.write_text(
+        f'[bus]\ninterface = "virtual"\nchannel = "x"\n\n[security]\nmode = "secoc"\n'
+        f'key_file = "{key}"\nstate_path = "{state}"\n'
+    )
+    assert cli.main(["check-config", str(config)]) == 0
+    err = capsys.readouterr().err
+    assert "security.state_path: version: expected 1, got 99" in err and "move it aside" in err
+    assert state.read_text() == '{"version": 99}' and not (tmp_path / "freshness.json.bad").exists()

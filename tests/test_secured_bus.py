@@ -289,3 +289,24 @@ def test_the_bus_tools_refuse_a_bad_key_or_offset_in_one_line(
     write_key_file(good)
     assert sim_main([*vehicle, "--secoc-key", str(good)]) == 0
     assert "torque requests rejected: none" in capsys.readouterr().out
+
+
+def test_run_moves_an_unusable_freshness_state_aside_and_waits_for_syncs(tmp_path: Path) -> None:
+    key_path = tmp_path / "secoc.key"
+    write_key_file(key_path)
+    state = tmp_path / "freshness.json"
+    state.write_text('{"version": 1, "received": {"0x7ff": 3}, "sent": {}}')  # an unknown id
+    config = ServiceConfig.model_validate(
+        {
+            "bus": {"interface": "virtual", "channel": f"bad-state-{os.getpid()}"},
+            "security": {"mode": "secoc", "key_file": str(key_path), "state_path": str(state)},
+        }
+    )
+    service = CruiseService(config, notifier=Notifier({}))
+    try:
+        assert service.link is not None
+        assert service.link.verifier.state() == {}  # starts like a new vehicle
+        assert not state.exists() and (tmp_path / "freshness.json.bad").is_file()
+    finally:
+        service.bus.shutdown()
+        service.telemetry.close()
