@@ -129,12 +129,16 @@ def request_signals(command: TorqueCommand) -> dict[str, float | int]:
     return {"TORQUE_REQUEST": command.torque_nm, "REQUEST_ACTIVE": int(command.active)}
 
 
-def status_signals(result: TickResult, overruns: int) -> dict[str, float | int]:
-    """The RPIC_STATUS payload signals for a tick's result and the loop's overrun count
-    (α clipped to [0, 1] and rounded to the DBC's 0.0001, overruns saturated at 65535)."""
+def status_signals(
+    result: TickResult, overruns: int, auth_alert: bool = False
+) -> dict[str, float | int]:
+    """The RPIC_STATUS payload signals for a tick's result, the loop's overrun count and
+    whether the secured receive path dropped a frame since the last status frame (α clipped
+    to [0, 1] and rounded to the DBC's 0.0001, overruns saturated at 65535)."""
     return {
         "STATE": int(result.state),
         "TRUSTED_MASK": result.trusted_mask,
+        "AUTH_ALERT": int(auth_alert),
         "ALPHA": round(min(max(result.alpha, 0.0), 1.0), 4),
         "FAULT_CODE": int(result.fault),
         "OVERRUNS": min(overruns, 65_535),

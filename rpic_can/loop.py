@@ -203,6 +203,7 @@ class ControlLoop:
         self._ticks_per_status = config.loop.ticks_per_status
         self._failures_in_a_row = 0
         self._controller_status: str | None = None
+        self._auth_alert = False  # a frame dropped by authentication since the last status
         self._ids = {name: self.codec.spec(name).frame_id for name in OWN_MESSAGES}
 
     # ------------------------------------------------------------------ the tick
@@ -220,6 +221,7 @@ class ControlLoop:
             self._force(tick.now_s, fault, "before", "from the recorded status", forced, events)
         for arbitration_id, reason, stamp in tick.dropped:
             self.receiver.reject(arbitration_id, Reason(reason), stamp)
+            self._auth_alert = self._auth_alert or reason != Reason.LENGTH
         for arbitration_id, data, stamp in tick.frames:
             self.receiver.feed(arbitration_id, data, stamp)
         self.counters.rx_frames += len(tick.frames)
@@ -233,7 +235,8 @@ class ControlLoop:
             self._force(tick.now_s, FaultCode.BUS_FAULT, "after", why, forced, events)
         status = None
         if k % self._ticks_per_status == 0:
-            signals = status_signals(result, self.counters.overruns)
+            signals = status_signals(result, self.counters.overruns, self._auth_alert)
+            self._auth_alert = False
             status = self._send("RPIC_STATUS", signals, self.status_counter, events)
             self.status_counter = (self.status_counter + 1) % COUNTER_MODULUS
         if result.transition is not None:

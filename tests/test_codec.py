@@ -40,7 +40,7 @@ EXPECTED = {
     "RPIC_STATUS": (
         0x300,
         0.1,
-        {"STATE", "TRUSTED_MASK", "ALPHA", "FAULT_CODE", "OVERRUNS"},
+        {"STATE", "TRUSTED_MASK", "AUTH_ALERT", "ALPHA", "FAULT_CODE", "OVERRUNS"},
     ),
 }
 
@@ -185,6 +185,7 @@ def test_enum_names_and_bools_encode(codec: Codec) -> None:
         {
             "STATE": "ENGAGED",
             "TRUSTED_MASK": 0b10111,
+            "AUTH_ALERT": True,
             "ALPHA": 0.25,
             "FAULT_CODE": 0,
             "OVERRUNS": 7,
@@ -194,6 +195,7 @@ def test_enum_names_and_bools_encode(codec: Codec) -> None:
     frame = codec.decode(0x300, data)
     assert frame.signals["STATE"] == 2
     assert frame.signals["TRUSTED_MASK"] == 0b10111
+    assert frame.signals["AUTH_ALERT"] == 1
     assert frame.signals["ALPHA"] == pytest.approx(0.25)
     data = codec.encode(
         "CRUISE_COMMAND",

@@ -20,7 +20,7 @@ import pytest
 
 from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
-from rpic_can.journal import read_journal
+from rpic_can.journal import TickEntry, read_journal
 from rpic_can.keys import KeySlots, load_key_file, write_key_file
 from rpic_can.replay import replay_journal
 from rpic_can.safety import GateState
@@ -163,8 +163,14 @@ def test_with_authentication_every_spoofed_frame_is_dropped_and_the_car_holds_it
     rows = replay.run()
     assert replay.summary.exact and replay.summary.first_difference is None
     assert len(rows) > 1000
-    dropped = sum(len(e.dropped) for e in read_journal(run["journal"]))  # type: ignore[arg-type]
-    assert dropped == totals["mac"]
+    ticks = [e for e in read_journal(run["journal"]) if isinstance(e, TickEntry)]  # type: ignore[arg-type]
+    assert sum(len(e.dropped) for e in ticks) == totals["mac"]
+    # the status frame says so: AUTH_ALERT on every status frame once the spoof runs, never before
+    first_drop = next(e.k for e in ticks if e.dropped)
+    alerts = [(e.k, e.status.signals["AUTH_ALERT"]) for e in ticks if e.status is not None]
+    assert all(a == 0 for k, a in alerts if k < first_drop)
+    late = [a for k, a in alerts if k > first_drop + 50]
+    assert late and all(a == 1 for a in late), late[:20]
     # the freshness state was kept for the next start: the daemon's send counters went on
     state_file = run["state_file"]
     assert isinstance(state_file, Path) and state_file.is_file()
