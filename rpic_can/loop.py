@@ -164,6 +164,8 @@ class LoopCounters:
     rx_frames: int = 0
     tx_frames: int = 0
     tx_errors: int = 0
+    auth_dropped: int = 0
+    """Frames the secured receive path dropped as mac, freshness, lockout or budget."""
 
 
 class ControlLoop:
@@ -221,7 +223,9 @@ class ControlLoop:
             self._force(tick.now_s, fault, "before", "from the recorded status", forced, events)
         for arbitration_id, reason, stamp in tick.dropped:
             self.receiver.reject(arbitration_id, Reason(reason), stamp)
-            self._auth_alert = self._auth_alert or reason != Reason.LENGTH
+            if reason != Reason.LENGTH:
+                self._auth_alert = True
+                self.counters.auth_dropped += 1
         for arbitration_id, data, stamp in tick.frames:
             self.receiver.feed(arbitration_id, data, stamp)
         self.counters.rx_frames += len(tick.frames)

@@ -583,6 +583,7 @@ class CruiseService:
             fault=None if r.fault is FaultCode.NONE else r.fault.name.lower(),
             jitter_s=out.lateness_s,
             overruns=out.overruns,
+            auth_dropped=None if self.link is None else self.loop.counters.auth_dropped,
         )
 
     # ------------------------------------------------------------------ frames out

@@ -35,6 +35,7 @@ Entities written (rerun 0.41; ``tick`` sequence timeline, ``time`` duration time
 ``service/events``              state changes and faults from :meth:`Telemetry.event` (TextLog)
 ``timing/jitter_ms``            tick start lateness (ms)
 ``timing/overruns``             cumulative loop overruns (count)
+``service/auth_dropped``        frames the secured profile dropped so far (count; secoc only)
 ``timing/telemetry_dropped``    records dropped by the hand-off queue so far (count)
 ==============================  ==========================================================
 
@@ -122,6 +123,8 @@ class TickRecord:
         fault: active fault text, if any.
         jitter_s: tick start lateness (s).
         overruns: cumulative loop overruns (count).
+        auth_dropped: cumulative frames the secured profile dropped (mac, freshness, lockout,
+            budget; count); None on the classic profile.
     """
 
     tick: int
@@ -139,6 +142,7 @@ class TickRecord:
     fault: str | None = None
     jitter_s: float | None = None
     overruns: int | None = None
+    auth_dropped: int | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -760,6 +764,7 @@ class Telemetry:
             ),
             ("timing/jitter_ms", rr.SeriesLines(names="tick jitter [ms]")),
             ("timing/overruns", rr.SeriesLines(names="overruns [count]")),
+            ("service/auth_dropped", rr.SeriesLines(names="dropped by authentication [count]")),
             ("timing/telemetry_dropped", rr.SeriesLines(names="telemetry dropped [count]")),
         )
         for path, archetype in statics:
@@ -964,6 +969,12 @@ class Telemetry:
                     state=[(f or "") for f, p in zip(faults, fault_rows, strict=True) if p]
                 ),
             )
+
+        auth: list[float | None] = [
+            None if r.auth_dropped is None else float(r.auth_dropped) for r in recs
+        ]
+        present, dropped = optional(group_rows("service"), auth)
+        send("service/auth_dropped", present, rr.Scalars.columns(scalars=dropped))
 
         # loop timing
         rows = group_rows("timing")

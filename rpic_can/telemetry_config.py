@@ -25,7 +25,7 @@ ENTITY_GROUPS: Final[Mapping[str, str]] = {
     "selection": "selection/<sensor>",
     "alpha": "alpha/used, alpha/bound",
     "torque": "torque/requested, torque/applied, torque/limits",
-    "service": "service/state, service/fault",
+    "service": "service/state, service/fault, service/auth_dropped",
     "timing": "timing/*",
 }
 

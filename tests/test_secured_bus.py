@@ -152,6 +152,9 @@ def test_with_authentication_every_spoofed_frame_is_dropped_and_the_car_holds_it
     assert totals["mac"] >= 0.95 * spoofed, (totals, spoofed)
     assert totals["freshness"] == totals["lockout"] == totals["budget"] == 0, totals
     assert totals["length"] == 0 and totals["counter"] == 0 and totals["crc"] == 0, totals
+    service = run["service"]
+    assert isinstance(service, CruiseService)
+    assert service.loop.counters.auth_dropped == totals["mac"]  # what telemetry is given
     truth = run["truth"]
     assert isinstance(truth, list)
     errors = tail_errors(truth, SPOOF_FROM_S)

@@ -184,6 +184,7 @@ def _service_records(n: int) -> list[TickRecord]:
                 fault="too few sensors" if k >= 15 else None,
                 jitter_s=1e-4 * k,
                 overruns=k // 7,
+                auth_dropped=3 * k,
             )
         )
     return out
@@ -206,6 +207,9 @@ def test_service_state_faults_timing_and_events(tmp_path: Path) -> None:
         scalars(data["/timing/jitter_ms"]), [1e3 * (r.jitter_s or 0.0) for r in records]
     )
     np.testing.assert_array_equal(scalars(data["/timing/overruns"]), [r.overruns for r in records])
+    np.testing.assert_array_equal(
+        scalars(data["/service/auth_dropped"]), [r.auth_dropped for r in records]
+    )
     bound = scalars(data["/alpha/bound"])
     assert np.all(np.isnan(bound[10:])) and np.all(bound[:10] == 0.3)
     # Missing sensor: NaN speed, not trusted, "missing" lane.
