@@ -542,7 +542,7 @@ class Codec:
             raise FrameRejected(
                 Reason.CRC, arbitration_id, spec.name, f"CRC 0x{payload[0]:02X} does not match"
             )
-        values: dict[str, int | float] = {}
+        raws: list[int] = []
         if entry.packed:
             word = int.from_bytes(payload, "little")
             counter = (word >> 8) & 0xF
@@ -550,23 +550,13 @@ class Codec:
                 value = (word >> signal.start) & ((1 << signal.length) - 1)
                 if signal.signed and value >> (signal.length - 1):
                     value -= 1 << signal.length
-                if not signal.raw_min <= value <= signal.raw_max or (
-                    signal.choices is not None and value not in signal.choices
-                ):
-                    raise FrameRejected(
-                        Reason.RANGE,
-                        arbitration_id,
-                        spec.name,
-                        f"signal {signal.name} raw value {value} outside its range or enum",
-                        counter=counter,
-                    )
-                values[signal.name] = (
-                    value if signal.is_integer else value * signal.scale + signal.offset
-                )
-            return DecodedFrame(spec.name, arbitration_id, counter, values)
-        raw = entry.message.decode(payload, decode_choices=False, scaling=False)
-        for signal in entry.signals:
-            value = int(raw[signal.name])
+                raws.append(value)
+        else:
+            raw = entry.message.decode(payload, decode_choices=False, scaling=False)
+            counter = int(raw[COUNTER_SIGNAL])
+            raws = [int(raw[signal.name]) for signal in entry.signals]
+        values: dict[str, int | float] = {}
+        for signal, value in zip(entry.signals, raws, strict=True):
             if not signal.raw_min <= value <= signal.raw_max or (
                 signal.choices is not None and value not in signal.choices
             ):
@@ -575,12 +565,12 @@ class Codec:
                     arbitration_id,
                     spec.name,
                     f"signal {signal.name} raw value {value} outside its range or enum",
-                    counter=int(raw[COUNTER_SIGNAL]),
+                    counter=counter,
                 )
             values[signal.name] = (
                 value if signal.is_integer else value * signal.scale + signal.offset
             )
-        return DecodedFrame(spec.name, arbitration_id, int(raw[COUNTER_SIGNAL]), values)
+        return DecodedFrame(spec.name, arbitration_id, counter, values)
 
     def decode_message(self, message: can.Message) -> DecodedFrame:
         """:meth:`decode` for a ``can.Message``; extended, remote, error and FD frames are

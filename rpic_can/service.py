@@ -303,6 +303,17 @@ def make_telemetry(config: ServiceConfig, sensor_names: tuple[str, ...]) -> Tele
     )
 
 
+def _fd_message(arbitration_id: int, data: bytes) -> can.Message:
+    """A CAN FD frame with bit-rate switching (the secured profile's)."""
+    return can.Message(
+        arbitration_id=arbitration_id,
+        data=data,
+        is_extended_id=False,
+        is_fd=True,
+        bitrate_switch=True,
+    )
+
+
 class _FrameQueue(can.Listener):
     """Receive side: stamp each frame with the monotonic clock and queue it (never blocks).
 
@@ -589,14 +600,7 @@ class CruiseService:
     # ------------------------------------------------------------------ frames out
     def _transmit(self, arbitration_id: int, data: bytes) -> str | None:
         if self.link is not None:
-            data = self.link.secure(arbitration_id, data)
-            msg = can.Message(
-                arbitration_id=arbitration_id,
-                data=data,
-                is_extended_id=False,
-                is_fd=True,
-                bitrate_switch=True,
-            )
+            msg = _fd_message(arbitration_id, self.link.secure(arbitration_id, data))
         else:
             msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
         try:
@@ -610,15 +614,8 @@ class CruiseService:
         period: receivers that missed one take the next)."""
         assert self.link is not None
         for arbitration_id, data in self.link.syncs_due(now_s):
-            msg = can.Message(
-                arbitration_id=arbitration_id,
-                data=data,
-                is_extended_id=False,
-                is_fd=True,
-                bitrate_switch=True,
-            )
             with contextlib.suppress(can.CanError):
-                self.bus.send(msg, timeout=0.002)
+                self.bus.send(_fd_message(arbitration_id, data), timeout=0.002)
 
     def _save_security(self, state: dict[str, object]) -> None:
         path = self.config.security.state_path
