@@ -17,7 +17,8 @@ and a node without keys that impersonates sensors:
   frames of its own with the speeds moved by ``--offset`` (reached over ``--ramp-s``): right
   layout, CRC and the next alive counter (:mod:`sim.spoofer`). ``--secured``: as CAN FD frames
   of the secured profile, the genuine freshness plus one and a random authenticator (it has no
-  key).
+  key). ``delay`` with ``--secured`` replays the secured profile's genuine frames (CAN FD):
+  their authenticators verify, their freshness is old.
 
 (A compromised *sensor* — well-formed frames with false values — is the vehicle ECU's
 ``--attack SENSOR:KIND:MAG``: the false values come from the sensor's own ECU, so the frames are
@@ -124,7 +125,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--secured",
         action="store_true",
         help="spoof: CAN FD frames of the secured profile (the daemon's default [security] "
-        "layout), with a random authenticator",
+        "layout), with a random authenticator; delay: hear and re-send the secured profile's "
+        "CAN FD frames (a replay of recorded genuine frames)",
     )
     p.set_defaults(func=run)
 
@@ -154,10 +156,15 @@ class DelayLine:
         self._pending: deque[tuple[float, can.Message]] = deque()
 
     def observe(self, msg: can.Message, now_s: float) -> None:
-        """Remember a received frame if it is the target message's (``now_s``: monotonic s)."""
+        """Remember a received frame if it is the target message's (``now_s``: monotonic s);
+        a CAN FD frame (the secured profile's) is sent again as one."""
         if msg.arbitration_id == self.arbitration_id and not msg.is_extended_id:
             copy = can.Message(
-                arbitration_id=msg.arbitration_id, data=bytes(msg.data), is_extended_id=False
+                arbitration_id=msg.arbitration_id,
+                data=bytes(msg.data),
+                is_extended_id=False,
+                is_fd=msg.is_fd,
+                bitrate_switch=msg.bitrate_switch,
             )
             self._pending.append((now_s + self.delay_s, copy))
 

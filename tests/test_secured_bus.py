@@ -319,3 +319,85 @@ def test_run_moves_an_unusable_freshness_state_aside_and_waits_for_syncs(tmp_pat
     finally:
         service.bus.shutdown()
         service.telemetry.close()
+
+
+def test_replayed_genuine_frames_are_dropped_as_freshness_and_the_car_holds(
+    tmp_path: Path,
+) -> None:
+    """A man in the middle records the genuine secured wheel and GNSS frames and sends each again
+    3 s later (``sim attack --kind delay --secured``): their authenticators verify, their
+    freshness is old, so every one is dropped as ``freshness``; none counts toward a lockout,
+    and the car holds its set speed."""
+    import time
+
+    from sim.cmd_attack import DelayLine
+
+    channel = f"replay-{os.getpid()}"
+    key_path = tmp_path / "secoc.key"
+    write_key_file(key_path)
+    config = ServiceConfig.model_validate(
+        {
+            "bus": {"interface": "virtual", "channel": channel},
+            "security": {"mode": "secoc", "key_file": str(key_path)},
+        }
+    )
+    codec = Codec()
+    ecu_link = SecureLink(
+        config.security,
+        codec,
+        load_key_file(key_path),
+        receives=("TORQUE_REQUEST",),
+        sends=VehicleEcu.OUTPUTS,
+    )
+    ecu = VehicleEcu(SCRIPT, link=ecu_link)
+    truth: list[tuple[float, float, bool]] = []
+
+    def on_tick(result: object) -> None:
+        engaged = result.state is GateState.ENGAGED  # type: ignore[attr-defined]
+        truth.append((ecu.time_s, ecu.vehicle.speed_mps, engaged))
+
+    lines = [
+        DelayLine(codec.spec(name).frame_id, 3.0)
+        for name in ("WHEEL_SPEEDS_FRONT", "WHEEL_SPEEDS_REAR", "GNSS_SPEED")
+    ]
+    replayed = [0]
+    stop = threading.Event()
+    buses: list[can.BusABC] = []
+
+    def man_in_the_middle() -> None:
+        # Its bus is opened now: opened at the start, it would replay the backlog in a burst.
+        recorder = can.Bus(interface="virtual", channel=channel)
+        buses.append(recorder)
+        started = time.monotonic()
+        while not stop.is_set():
+            msg = recorder.recv(timeout=0.005)
+            now = time.monotonic()
+            if msg is not None and now - started < 6.0:  # records 2..6 s (from when it starts)
+                for line in lines:
+                    line.observe(msg, now)
+            for line in lines:
+                for frame in line.due(now):
+                    recorder.send(frame)
+                    replayed[0] += 1
+
+    ecu_bus = can.Bus(interface="virtual", channel=channel)
+    service = CruiseService(config, notifier=Notifier({}), on_tick=on_tick)
+    mitm = threading.Timer(2.0, man_in_the_middle)
+    try:
+        with realtime_in_background(ecu, ecu_bus, DRIVE_S + 2.0):
+            mitm.start()
+            service.run(DRIVE_S)
+    finally:
+        stop.set()
+        mitm.cancel()
+        mitm.join(5.0)
+        for bus in buses:
+            bus.shutdown()
+        ecu_bus.shutdown()
+    totals = service.receiver.counters().totals
+    assert replayed[0] > 800, replayed[0]  # 4 s of two 100 Hz wheel messages and the GNSS
+    assert totals["freshness"] == replayed[0], (totals, replayed[0])
+    assert totals["mac"] == totals["lockout"] == totals["budget"] == 0, totals
+    errors = tail_errors(truth, 2.0)
+    assert errors.size > 500 and np.abs(errors).max() < 0.5, (errors.min(), errors.max())
+    assert truth[-1][2], "the service did not stay engaged"
