@@ -35,7 +35,7 @@ from rpic_can.journal import TickEntry, read_journal
 from rpic_can.keys import write_key_file
 from rpic_can.safety import GateState
 
-DRIVE_S = 36.0
+DRIVE_S = 42.0  # the car outlives the spoof (14 + 18 s) and the daemon, with room
 SPOOF_AT_S = 14.0  # engaged at 8 s (STEADY_SCRIPT), settled by then
 SPOOF_FOR_S = 18.0
 LIE_MPS, LIE_RAMP_S = -3.0, 3.0
