@@ -244,6 +244,11 @@ def _run_inject(
 def _run_spoof(args: argparse.Namespace, bus: can.BusABC, stop: threading.Event) -> tuple[int, int]:
     layout = SecuredLayout.of(SecurityConfig(mode="secoc")) if args.secured else None
     spoofer = Spoofer(bus, args.offset, copies=args.copies, layout=layout, ramp_s=args.ramp_s)
+    # What the socket queued while the attacker waited for --start is old: answered now, it
+    # would claim freshness values the receiver has long passed (a tool's artefact, not an
+    # attack: in the VM it made the first nine forged frames count as freshness).
+    while bus.recv(timeout=0.0) is not None:
+        pass
     notifier = can.Notifier(bus, [spoofer], timeout=0.05)
     try:
         stop.wait(args.duration)

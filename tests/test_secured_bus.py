@@ -242,6 +242,15 @@ def test_the_spoofer_answers_each_genuine_frame_with_well_formed_lies(secured: b
         can.Bus(interface="virtual", channel=channel) as attacker_bus,
         can.Bus(interface="virtual", channel=channel) as listener,
     ):
+        # A frame the attacker's socket queued before it started: old, so not answered.
+        stale_pdu = codec.encode("WHEEL_SPEEDS_FRONT", {"SPEED_FL": 20.0, "SPEED_FR": 20.5}, 2)
+        stale = sender.secure(front.frame_id, stale_pdu) if secured else stale_pdu
+        genuine_bus.send(
+            can.Message(
+                arbitration_id=front.frame_id, data=stale, is_fd=secured, is_extended_id=False
+            )
+        )
+        assert listener.recv(1.0) is not None
         args = argparse.Namespace(offset=-3.0, copies=3, ramp_s=0.0, secured=secured, duration=1.0)
         stop = threading.Event()
         result: list[tuple[int, int]] = []
