@@ -118,6 +118,9 @@ def _cmd_keygen(args: argparse.Namespace) -> int:
     """Write a new key file, rotate one, or export a message's derived key; never print a key."""
     from rpic_can.keys import KeyFileError, key_check_value, load_key_file, write_key_file
 
+    if args.out is not None and args.derive is None:
+        print("keygen: --out is for --derive MESSAGE (the message's key file)", file=sys.stderr)
+        return EXIT_USAGE
     try:
         if args.derive is not None:
             if args.out is None:

@@ -22,8 +22,10 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, Final
 
+import can
+
 from rpic_can.codec import Codec, Reason
-from rpic_can.keys import KeySlots
+from rpic_can.keys import KeySlots, key_check_value
 from rpic_can.secoc import (
     FreshnessCounter,
     SecuredLayout,
@@ -32,7 +34,7 @@ from rpic_can.secoc import (
     Verifier,
 )
 
-__all__ = ["SYNC_ID_OFFSET", "SecureLink", "sync_id"]
+__all__ = ["SYNC_ID_OFFSET", "SecureLink", "fd_message", "sync_id"]
 
 SYNC_ID_OFFSET: Final = 0x400
 """A message's sync frames go on its arbitration id plus this (11-bit ids end at 0x7FF)."""
@@ -50,6 +52,17 @@ def sync_id(frame_id: int) -> int:
     if not 0 <= frame_id < SYNC_ID_OFFSET or out > 0x7FF:
         raise ValueError(f"frame_id: {frame_id:#x} has no 11-bit sync id (+{SYNC_ID_OFFSET:#x})")
     return out
+
+
+def fd_message(arbitration_id: int, data: bytes) -> can.Message:
+    """A secured frame as python-can sends it: CAN FD with bit-rate switching, 11-bit id."""
+    return can.Message(
+        arbitration_id=arbitration_id,
+        data=data,
+        is_extended_id=False,
+        is_fd=True,
+        bitrate_switch=True,
+    )
 
 
 class SecureLink:
@@ -80,6 +93,8 @@ class SecureLink:
     ) -> None:
         self.config = config
         self.layout = SecuredLayout.of(config)
+        self.key_check_values = tuple(key_check_value(k) for k in keys.all)
+        """The master key slots' check values, current first (for the log; never a key)."""
         specs = {spec.name: spec for spec in codec.specs}
         unknown = [n for n in (*receives, *sends) if n not in specs]
         if unknown:

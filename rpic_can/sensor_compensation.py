@@ -259,13 +259,10 @@ class WheelCalibration:
         """Wheel ``index``'s honest relative error allowance now (0 .. ``tyre_tolerance``)."""
         return min(math.sqrt(max(self._disagreement_sq[index], 0.0)), self.config.tyre_tolerance)
 
-    def correction(self, index: int, torque_nm: float) -> float:
-        """The factor wheel ``index``'s centre speed is divided by: its scale times its slip
-        ``1 + k · share · T/1000`` (``T`` the applied wheel torque, N·m; 0 if unknown)."""
-        return self.corrections(torque_nm)[index]
-
     def corrections(self, torque_nm: float) -> list[float]:
-        """:meth:`correction` of every wheel, in :attr:`wheels` order (one call a tick)."""
+        """The factor each wheel's centre speed is divided by, in :attr:`wheels` order: its
+        scale times its slip ``1 + k · share · T/1000`` (``T`` the applied wheel torque, N·m;
+        0 if unknown)."""
         scales, slips = self.scales, self.slip_per_knm
         if torque_nm >= 0.0:
             shares = self._drive_share

@@ -41,7 +41,7 @@ from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
 from rpic_can.cruise import CruiseControl, TickResult, request_signals
 from rpic_can.journal import DroppedFrame, FinalEntry, JournalWriter
-from rpic_can.keys import KeyFileError, key_check_value, key_file_path, load_key_file
+from rpic_can.keys import KeyFileError, key_file_path, load_key_file
 from rpic_can.loop import (
     OWN_MESSAGES,
     ControlLoop,
@@ -53,7 +53,7 @@ from rpic_can.loop import (
 )
 from rpic_can.safety import FaultCode, GateState, TorqueCommand
 from rpic_can.sdnotify import Notifier, watchdog_interval_s
-from rpic_can.secure_bus import SecureLink
+from rpic_can.secure_bus import SecureLink, fd_message
 from rpic_can.telemetry import (
     Telemetry,
     TickRecord,
@@ -303,17 +303,6 @@ def make_telemetry(config: ServiceConfig, sensor_names: tuple[str, ...]) -> Tele
     )
 
 
-def _fd_message(arbitration_id: int, data: bytes) -> can.Message:
-    """A CAN FD frame with bit-rate switching (the secured profile's)."""
-    return can.Message(
-        arbitration_id=arbitration_id,
-        data=data,
-        is_extended_id=False,
-        is_fd=True,
-        bitrate_switch=True,
-    )
-
-
 class _FrameQueue(can.Listener):
     """Receive side: stamp each frame with the monotonic clock and queue it (never blocks).
 
@@ -469,15 +458,13 @@ class CruiseService:
         watchdog_s = watchdog_interval_s()
         if self.link is not None:
             self._send_syncs(self.clock())  # before any frame: receivers join at once
-            slots = load_key_file(key_file_path(self.config.security.key_file))
+            kcv = self.link.key_check_values
             log.info(
                 "security: secoc (%d-bit authenticator, %d-bit freshness), key kcv %s%s",
                 self.config.security.mac_bits,
                 self.config.security.freshness_bits,
-                key_check_value(slots.current),
-                ""
-                if slots.previous is None
-                else f", previous kcv {key_check_value(slots.previous)}",
+                kcv[0],
+                "".join(f", previous kcv {v}" for v in kcv[1:]),
             )
         self.notify.ready(self._describe(GateState.OFF, FaultCode.NONE))
         log.info(
@@ -600,7 +587,7 @@ class CruiseService:
     # ------------------------------------------------------------------ frames out
     def _transmit(self, arbitration_id: int, data: bytes) -> str | None:
         if self.link is not None:
-            msg = _fd_message(arbitration_id, self.link.secure(arbitration_id, data))
+            msg = fd_message(arbitration_id, self.link.secure(arbitration_id, data))
         else:
             msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
         try:
@@ -615,7 +602,7 @@ class CruiseService:
         assert self.link is not None
         for arbitration_id, data in self.link.syncs_due(now_s):
             with contextlib.suppress(can.CanError):
-                self.bus.send(_fd_message(arbitration_id, data), timeout=0.002)
+                self.bus.send(fd_message(arbitration_id, data), timeout=0.002)
 
     def _save_security(self, state: dict[str, object]) -> None:
         path = self.config.security.state_path

@@ -39,7 +39,7 @@ import can
 import numpy as np
 
 from rpic_can.codec import COUNTER_MODULUS, Codec
-from rpic_can.secure_bus import SecureLink
+from rpic_can.secure_bus import SecureLink, fd_message
 from sim.sensor_model import (
     HonestSensors,
     draw_tyre_errors,
@@ -518,7 +518,7 @@ class VehicleEcu:
         skip = skip | {name for name, since in self.silence if self.time_s >= since}
         if self.link is not None:
             for arbitration_id, data in self.link.syncs_due(self.time_s):
-                yield _fd_message(arbitration_id, data)
+                yield fd_message(arbitration_id, data)
         for name in self.OUTPUTS:
             spec = self.codec.spec(name)
             period = spec.period_s
@@ -533,7 +533,7 @@ class VehicleEcu:
             message = self.codec.encode_message(name, self._signals(name), counter)
             if self.link is not None:
                 data = self.link.secure(message.arbitration_id, bytes(message.data))
-                message = _fd_message(message.arbitration_id, data)
+                message = fd_message(message.arbitration_id, data)
             yield message
 
     def truth(self) -> dict[str, float]:
@@ -553,16 +553,6 @@ class VehicleEcu:
             "yaw_rate_rps": self.yaw_rate_rps,
             "curvature_per_m": self.curvature_per_m,
         }
-
-
-def _fd_message(arbitration_id: int, data: bytes) -> can.Message:
-    return can.Message(
-        arbitration_id=arbitration_id,
-        data=data,
-        is_extended_id=False,
-        is_fd=True,
-        bitrate_switch=True,
-    )
 
 
 def run_realtime(

@@ -23,6 +23,7 @@ import can
 
 from rpic_can.codec import COUNTER_MODULUS, Codec
 from rpic_can.secoc import SecuredLayout
+from rpic_can.secure_bus import fd_message
 
 __all__ = ["SPEED_SIGNALS", "Spoofer"]
 
@@ -97,14 +98,12 @@ class Spoofer(can.Listener):
         for k in range(self.copies):
             counter = (frame.counter + 1 + k) % COUNTER_MODULUS
             pdu = self.codec.encode(name, signals, counter)
-            out = self._secured(pdu, data, k) if self.layout is not None else pdu
-            forged = can.Message(
-                arbitration_id=msg.arbitration_id,
-                data=out,
-                is_extended_id=False,
-                is_fd=self.layout is not None,
-                bitrate_switch=self.layout is not None,
-            )
+            if self.layout is not None:
+                forged = fd_message(msg.arbitration_id, self._secured(pdu, data, k))
+            else:
+                forged = can.Message(
+                    arbitration_id=msg.arbitration_id, data=pdu, is_extended_id=False
+                )
             with contextlib.suppress(can.CanError):
                 self.bus.send(forged, timeout=0.01)
                 with self._lock:

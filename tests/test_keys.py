@@ -133,12 +133,15 @@ def test_keygen_makes_rotates_and_derives_without_ever_printing_a_key(
     assert load_key_file(out).current == rotated.derived("WHEEL_SPEEDS_FRONT")[0]
     assert cli.main(["keygen", str(path), "--derive", "WHEEL_SPEED", "--out", str(out)]) == 2
     assert cli.main(["keygen", str(path), "--derive", "GNSS_SPEED"]) == 2
+    assert cli.main(["keygen", str(tmp_path / "other.key"), "--out", str(out)]) == 2
+    assert not (tmp_path / "other.key").exists()
     printed = capsys.readouterr()
     text = printed.out + printed.err
     for key in (first.current, rotated.current, load_key_file(out).current):
         assert key.hex() not in text
     assert key_check_value(rotated.current) in text
     assert "not a message of the DBC" in printed.err and "needs --out" in printed.err
+    assert "--out is for --derive" in printed.err
     assert "Traceback" not in text
 
 

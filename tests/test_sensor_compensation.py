@@ -143,10 +143,10 @@ def test_the_slip_of_the_driven_wheels_is_learnt_and_bounded() -> None:
     assert cal.slip_per_knm[:2] == [pytest.approx(0.02, rel=1e-3)] * 2
     assert cal.slip_per_knm[2:] == [0.0, 0.0]
     # Corrected, a driven wheel reads the speed again.
-    assert 20.0 * 1.024 / cal.correction(0, 1200.0) == pytest.approx(20.0, rel=1e-4)
-    assert cal.correction(2, 1200.0) == pytest.approx(1.0)  # the free-rolling rear: no slip
+    assert 20.0 * 1.024 / cal.corrections(1200.0)[0] == pytest.approx(20.0, rel=1e-4)
+    assert cal.corrections(1200.0)[2] == pytest.approx(1.0)  # the free-rolling rear: no slip
     # Braking: every wheel turns slow by half the coefficient per kN·m, and is corrected.
-    assert cal.correction(2, -1000.0) == pytest.approx(1.0 - 0.5 * 0.02, rel=1e-3)
+    assert cal.corrections(-1000.0)[2] == pytest.approx(1.0 - 0.5 * 0.02, rel=1e-3)
     cal.reset()
     _drive(cal, 60.0, slip_per_knm=0.1, torque_nm=1200.0, torque_every_s=1.0)
     assert cal.slip_per_knm[:2] == [0.03, 0.03]
@@ -164,7 +164,7 @@ def test_a_lying_driven_wheel_bends_only_its_own_reading() -> None:
         cal.update([liar, honest, 20.0, 20.0], [0.0] * 4, 20.0, [True] * 4, torque, TICK_S)
     assert cal.slip_per_knm[0] == 0.03
     assert cal.slip_per_knm[1] == pytest.approx(0.01, rel=1e-3)
-    assert cal.correction(2, -1000.0) == pytest.approx(1.0 - 0.5 * 0.01, rel=1e-3)
+    assert cal.corrections(-1000.0)[2] == pytest.approx(1.0 - 0.5 * 0.01, rel=1e-3)
 
 
 def test_nothing_is_learnt_below_the_minimum_speed_or_without_a_fused_speed() -> None:
