@@ -20,6 +20,7 @@ import pytest
 
 from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
+from rpic_can.cruise import TickResult
 from rpic_can.journal import TickEntry, read_journal
 from rpic_can.keys import KeySlots, load_key_file, write_key_file
 from rpic_can.replay import replay_journal
@@ -43,6 +44,45 @@ DRIVE_S = 12.0
 SPOOF_FROM_S = 4.0
 LIE_MPS = -3.0  # the spoofer says the car is 3 m/s slower than it is ...
 LIE_RAMP_S = 3.0  # ... after a ramp (a 3 m/s step of every sensor faults the estimator)
+
+
+def run_beside_car(
+    service: CruiseService, ecu: VehicleEcu, ecu_bus: can.BusABC, then: threading.Timer
+) -> None:
+    """Run ``service`` for DRIVE_S with the car beside it, the car started only once the loop
+    ticks: started first, on a busy machine, the car pressed ENGAGE (at 1 s) while the daemon
+    was still warming up, and the drive never engaged. ``then`` starts with the car."""
+    ticking = threading.Event()
+    inner = service.on_tick
+
+    def on_tick(result: TickResult) -> None:
+        ticking.set()
+        if inner is not None:
+            inner(result)
+
+    service.on_tick = on_tick
+    failure: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            service.run(DRIVE_S)
+        except BaseException as error:  # re-raised in the test's thread
+            failure.append(error)
+
+    loop = threading.Thread(target=run, name="service", daemon=True)
+    loop.start()
+    try:
+        assert ticking.wait(60.0), "the service's loop never ticked"
+        with realtime_in_background(ecu, ecu_bus, DRIVE_S + 2.0):
+            then.start()
+            loop.join(DRIVE_S + 60.0)
+    finally:
+        then.cancel()
+        service.stop()
+        loop.join(10.0)
+    assert not loop.is_alive(), "the service did not stop"
+    if failure:
+        raise failure[0]
 
 
 def drive(tmp_path: Path, mode: str, copies: int = 3) -> dict[str, object]:
@@ -96,13 +136,9 @@ def drive(tmp_path: Path, mode: str, copies: int = 3) -> dict[str, object]:
         spoofers.append((spoofer, can.Notifier(bus, [spoofer], timeout=0.05)))
 
     service = CruiseService(config, notifier=Notifier({}), on_tick=on_tick)
-    timer = threading.Timer(SPOOF_FROM_S, start_spoofing)
     try:
-        with realtime_in_background(ecu, ecu_bus, DRIVE_S + 2.0):
-            timer.start()
-            service.run(DRIVE_S)
+        run_beside_car(service, ecu, ecu_bus, threading.Timer(SPOOF_FROM_S, start_spoofing))
     finally:
-        timer.cancel()
         for spoofer, notifier in spoofers:
             notifier.stop()
             spoofer.bus.shutdown()
@@ -393,12 +429,9 @@ def test_replayed_genuine_frames_are_dropped_as_freshness_and_the_car_holds(
     service = CruiseService(config, notifier=Notifier({}), on_tick=on_tick)
     mitm = threading.Timer(2.0, man_in_the_middle)
     try:
-        with realtime_in_background(ecu, ecu_bus, DRIVE_S + 2.0):
-            mitm.start()
-            service.run(DRIVE_S)
+        run_beside_car(service, ecu, ecu_bus, mitm)
     finally:
         stop.set()
-        mitm.cancel()
         mitm.join(5.0)
         for bus in buses:
             bus.shutdown()
