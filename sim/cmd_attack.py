@@ -13,12 +13,21 @@ Transport faults, injected beside the genuine traffic:
 
 and a node without keys that impersonates sensors:
 
-* ``spoof`` — right behind each genuine frame of the four wheels and the GNSS, ``--copies``
-  frames of its own with the speeds moved by ``--offset`` (reached over ``--ramp-s``): right
-  layout, CRC and the next alive counter (:mod:`sim.spoofer`). ``--secured``: as CAN FD frames
-  of the secured profile, the genuine freshness plus one and a random authenticator (it has no
-  key). ``delay`` with ``--secured`` replays the secured profile's genuine frames (CAN FD):
-  their authenticators verify, their freshness is old.
+* ``spoof`` — right behind each genuine frame of the ``--targets`` (default: the four wheels
+  and the GNSS; the powertrain's POWERTRAIN_STATUS and the daemon's TORQUE_REQUEST too),
+  ``--copies`` frames of its own with the speeds moved by ``--offset`` and the torques by
+  ``--torque-offset`` (reached over ``--ramp-s``; a forged request is active): right layout,
+  CRC and the next alive counter (:mod:`sim.spoofer`). ``--secured``: as CAN FD frames of the
+  secured profile, a freshness value ahead of the genuine one and a random authenticator (it
+  has no key).
+
+and a recorder that replays genuine frames:
+
+* ``replay`` — records ``--record-s`` of every catalogue message it hears (or the
+  ``--targets``) and their sync frames, then sends the recording again once, in the spacing it
+  came in; on the secured profile (CAN FD frames, re-sent as CAN FD) their authenticators
+  verify and their freshness is old. ``delay`` with ``--secured`` does the same for one
+  message, continuously.
 
 (A compromised *sensor* — well-formed frames with false values — is the vehicle ECU's
 ``--attack SENSOR:KIND:MAG``: the false values come from the sensor's own ECU, so the frames are
@@ -32,18 +41,20 @@ import math
 import signal
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
+from collections.abc import Iterable
 
 import can
 
 from rpic_can.codec import COUNTER_MODULUS, Codec
 from rpic_can.secoc import SecuredLayout, SecurityConfig
+from rpic_can.secure_bus import sync_id
 from sim.cli import HelpFormatter, UsageError, float_above, float_at_least, int_at_least, open_bus
-from sim.spoofer import Spoofer
+from sim.spoofer import SPEED_SIGNALS, TARGETS, Spoofer
 
 __all__ = ["DelayLine", "register", "run"]
 
-KINDS = ("bad-crc", "repeat-counter", "flood", "delay", "spoof")
+KINDS = ("bad-crc", "repeat-counter", "flood", "delay", "spoof", "replay")
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -54,8 +65,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="inject transport faults on a CAN bus",
         description="Inject transport faults on a CAN bus beside the genuine traffic: bad-crc "
         "(wrong CRC), repeat-counter (repeated alive counter), flood (id 0x000 at --rate-hz), "
-        "delay (genuine frames of --message sent again --delay-s later). Stops after "
-        "--duration or on SIGTERM/SIGINT; SIGUSR1 ends the --start wait.",
+        "delay (genuine frames of --message sent again --delay-s later); spoof (forged "
+        "frames of --targets behind the genuine ones); replay (--record-s of genuine frames, "
+        "sent again once). Stops after --duration (replay: once the recording is sent) or on "
+        "SIGTERM/SIGINT; SIGUSR1 ends the --start wait.",
         formatter_class=HelpFormatter,
     )
     p.add_argument("--channel", default="vcan0", help="CAN channel (network interface)")
@@ -91,7 +104,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         type=float_above(0.0),
         default=10.0,
         metavar="S",
-        help="seconds of injection, finite, > 0",
+        help="seconds of injection, finite, > 0 (not replay: it ends once its recording is sent)",
     )
     p.add_argument(
         "--delay-s",
@@ -106,6 +119,30 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default=-3.0,
         metavar="MPS",
         help="spoof: added to every speed, m/s (finite, |offset| <= 50)",
+    )
+    p.add_argument(
+        "--torque-offset",
+        type=float,
+        default=1000.0,
+        metavar="NM",
+        help="spoof: added to every torque it rewrites (POWERTRAIN_STATUS, TORQUE_REQUEST), "
+        "N·m (finite, |offset| <= 5000)",
+    )
+    p.add_argument(
+        "--targets",
+        type=_message_list,
+        default=None,
+        metavar="M1,M2",
+        help="spoof: the messages to impersonate, some of "
+        f"{', '.join(TARGETS)} (default: {', '.join(SPEED_SIGNALS)}); replay: the messages to "
+        "record with their syncs (default: every message of the catalogue)",
+    )
+    p.add_argument(
+        "--record-s",
+        type=float_above(0.0),
+        default=10.0,
+        metavar="S",
+        help="replay: seconds of frames to record before sending them again (finite, > 0)",
     )
     p.add_argument(
         "--copies",
@@ -126,9 +163,21 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         action="store_true",
         help="spoof: CAN FD frames of the secured profile (the daemon's default [security] "
         "layout), with a random authenticator; delay: hear and re-send the secured profile's "
-        "CAN FD frames (a replay of recorded genuine frames)",
+        "CAN FD frames (a replay of recorded genuine frames); replay always hears CAN FD",
     )
     p.set_defaults(func=run)
+
+
+def _message_list(text: str) -> tuple[str, ...]:
+    """``--targets``: comma-separated catalogue message names (checked per kind in run)."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    known = {spec.name for spec in Codec().specs}
+    unknown = [n for n in names if n not in known]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated message names of the catalogue, got {text!r}"
+        )
+    return names
 
 
 def _frame(codec: Codec, kind: str, message: str, counter: int) -> can.Message:
@@ -146,19 +195,38 @@ def _frame(codec: Codec, kind: str, message: str, counter: int) -> can.Message:
 
 
 class DelayLine:
-    """The ``delay`` attack's memory: frames seen at ``t`` come out again at ``t + delay_s``."""
+    """The ``delay`` and ``replay`` attacks' memory: frames seen at ``t`` come out again at
+    ``t + delay_s``.
 
-    def __init__(self, arbitration_id: int, delay_s: float) -> None:
+    Args:
+        arbitration_ids: the ids it records (one id, or several).
+        delay_s: how much later each frame comes out again, s.
+        until_s: it records frames seen before this time only (``replay``: the end of its
+            recording), s on the caller's clock; default: always.
+    """
+
+    def __init__(
+        self, arbitration_ids: int | Iterable[int], delay_s: float, until_s: float = math.inf
+    ) -> None:
         if not delay_s > 0:
             raise ValueError(f"delay_s: must be > 0 seconds, got {delay_s}")
-        self.arbitration_id = arbitration_id
+        ids = {arbitration_ids} if isinstance(arbitration_ids, int) else set(arbitration_ids)
+        if not ids:
+            raise ValueError("arbitration_ids: expected at least one id")
+        self.arbitration_ids = frozenset(ids)
         self.delay_s = delay_s
+        self.until_s = until_s
         self._pending: deque[tuple[float, can.Message]] = deque()
 
     def observe(self, msg: can.Message, now_s: float) -> None:
-        """Remember a received frame if it is the target message's (``now_s``: monotonic s);
-        a CAN FD frame (the secured profile's) is sent again as one."""
-        if msg.arbitration_id == self.arbitration_id and not msg.is_extended_id:
+        """Remember a received frame if it is one of the target ids' (``now_s``: monotonic s)
+        and the recording still runs; a CAN FD frame (the secured profile's) is sent again as
+        one."""
+        if (
+            msg.arbitration_id in self.arbitration_ids
+            and not msg.is_extended_id
+            and now_s < self.until_s
+        ):
             copy = can.Message(
                 arbitration_id=msg.arbitration_id,
                 data=bytes(msg.data),
@@ -181,9 +249,42 @@ class DelayLine:
 
 def _run_delay(args: argparse.Namespace, bus: can.BusABC, stop: threading.Event) -> tuple[int, int]:
     line = DelayLine(Codec().spec(args.message).frame_id, args.delay_s)
-    sent = failed = 0
+    sent, failed, _ = _run_line(line, bus, stop, time.monotonic() + args.duration)
+    return sent, failed
+
+
+def _run_replay(
+    args: argparse.Namespace, bus: can.BusABC, stop: threading.Event
+) -> tuple[int, int]:
+    """Record ``--record-s`` of the targets and their syncs, then send it all again once."""
+    codec = Codec()
+    names = args.targets or tuple(spec.name for spec in codec.specs)
+    ids = {codec.spec(name).frame_id for name in names}
+    ids |= {sync_id(i) for i in ids}
+    while bus.recv(timeout=0.0) is not None:
+        pass  # what the socket queued while waiting for --start is not part of the recording
     start = time.monotonic()
-    while not stop.is_set() and time.monotonic() - start < args.duration:
+    line = DelayLine(ids, args.record_s, until_s=start + args.record_s)
+    sent, failed, by_id = _run_line(line, bus, stop, start + 2.0 * args.record_s + 0.1)
+    names_by_id = {spec.frame_id: spec.name for spec in codec.specs}
+    counts = ", ".join(
+        f"{names_by_id.get(i, '')}={n}"
+        if i in names_by_id
+        else f"sync {names_by_id[i - 0x400]}={n}"
+        for i, n in sorted(by_id.items())
+    )
+    print(f"attack: replayed by message: {counts or 'none'}", flush=True)
+    return sent, failed
+
+
+def _run_line(
+    line: DelayLine, bus: can.BusABC, stop: threading.Event, end_s: float
+) -> tuple[int, int, Counter[int]]:
+    """Hear the bus into ``line`` and send what comes due, until ``end_s`` (monotonic s) or
+    ``stop``; returns the frames sent, refused, and sent by arbitration id."""
+    sent = failed = 0
+    by_id: Counter[int] = Counter()
+    while not stop.is_set() and time.monotonic() < end_s:
         now = time.monotonic()
         due_s = line.next_due_s()
         wait = 0.05 if due_s is None else min(0.05, max(0.0, due_s - now))
@@ -195,9 +296,10 @@ def _run_delay(args: argparse.Namespace, bus: can.BusABC, stop: threading.Event)
             try:
                 bus.send(frame, timeout=0.01)
                 sent += 1
+                by_id[frame.arbitration_id] += 1
             except can.CanError:
                 failed += 1
-    return sent, failed
+    return sent, failed, by_id
 
 
 def _run_cyclic_flood(
@@ -243,7 +345,15 @@ def _run_inject(
 
 def _run_spoof(args: argparse.Namespace, bus: can.BusABC, stop: threading.Event) -> tuple[int, int]:
     layout = SecuredLayout.of(SecurityConfig(mode="secoc")) if args.secured else None
-    spoofer = Spoofer(bus, args.offset, copies=args.copies, layout=layout, ramp_s=args.ramp_s)
+    spoofer = Spoofer(
+        bus,
+        args.offset,
+        copies=args.copies,
+        layout=layout,
+        ramp_s=args.ramp_s,
+        torque_offset_nm=args.torque_offset,
+        messages=args.targets or tuple(SPEED_SIGNALS),
+    )
     # What the socket queued while the attacker waited for --start is old: answered now, it
     # would claim freshness values the receiver has long passed (a tool's artefact, not an
     # attack: in the VM it made the first nine forged frames count as freshness).
@@ -254,6 +364,8 @@ def _run_spoof(args: argparse.Namespace, bus: can.BusABC, stop: threading.Event)
         stop.wait(args.duration)
     finally:
         notifier.stop()
+    counts = ", ".join(f"{name}={n}" for name, n in spoofer.sent_by_message.items())
+    print(f"attack: spoofed by message: {counts}", flush=True)
     return spoofer.sent, 0
 
 
@@ -267,7 +379,18 @@ def run(args: argparse.Namespace) -> int:
 
     if not (math.isfinite(args.offset) and abs(args.offset) <= 50.0):
         raise UsageError(f"--offset: expected a finite speed within ±50 m/s, got {args.offset}")
-    bus = open_bus(args.interface, args.channel, **({"fd": True} if args.secured else {}))
+    if not (math.isfinite(args.torque_offset) and abs(args.torque_offset) <= 5000.0):
+        raise UsageError(
+            f"--torque-offset: expected a finite torque within ±5000 N·m, got {args.torque_offset}"
+        )
+    if args.kind == "spoof" and args.targets is not None:
+        cannot = [n for n in args.targets if n not in TARGETS]
+        if cannot:
+            raise UsageError(
+                f"--targets: spoof impersonates {', '.join(TARGETS)}; not {', '.join(cannot)}"
+            )
+    fd = args.secured or args.kind == "replay"
+    bus = open_bus(args.interface, args.channel, **({"fd": True} if fd else {}))
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, on_stop)
     signal.signal(signal.SIGUSR1, lambda *_: go.set())
@@ -282,6 +405,8 @@ def run(args: argparse.Namespace) -> int:
             run_kind = _run_delay
         elif args.kind == "spoof":
             run_kind = _run_spoof
+        elif args.kind == "replay":
+            run_kind = _run_replay
         elif args.kind == "flood" and args.rate_hz != math.inf and args.interface == "socketcan":
             run_kind = _run_cyclic_flood
         else:

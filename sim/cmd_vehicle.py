@@ -108,8 +108,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--attack",
         action="append",
         default=[],
-        metavar="SENSOR:KIND:MAG",
-        help="a compromised sensor inside the ECU (from t=0), e.g. FL:bias:2 (repeatable); "
+        metavar="SENSOR:KIND:MAG[@START]",
+        help="a compromised sensor inside the ECU from START s (default 0), e.g. FL:bias:2 or "
+        "RL:bias:1@32 (repeatable); "
         f"SENSOR one of: {' '.join((*WHEELS, 'GNSS'))}; KIND one of: "
         f"{' '.join(ATTACK_KINDS)} (bias in m/s, ramp in m/s per s, gaussian: std in m/s >= 0, "
         "scale: a factor)",
@@ -142,7 +143,8 @@ def _parse_silence(text: str) -> tuple[str, float]:
 
 
 def _parse_attack(text: str) -> SensorAttack:
-    """``SENSOR:KIND:MAG`` -> the attack from t = 0; ValueError naming ``--attack``."""
+    """``SENSOR:KIND:MAG[@START]`` -> the attack from START s (default 0); ValueError naming
+    ``--attack``."""
     attack = parse_attack(text, start_s=0.0)
     if not math.isfinite(attack.magnitude):
         raise ValueError(f"--attack: MAG must be a finite number, got {text!r}")

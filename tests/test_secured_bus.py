@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import threading
+from collections import Counter
 from pathlib import Path
 
 import can
@@ -27,7 +28,7 @@ from rpic_can.replay import replay_journal
 from rpic_can.safety import GateState
 from rpic_can.sdnotify import Notifier
 from rpic_can.secoc import SecuredLayout, SecurityConfig
-from rpic_can.secure_bus import SecureLink
+from rpic_can.secure_bus import SecureLink, fd_message
 from rpic_can.service import CruiseService
 from sim.ecu import DriverEvent, DriverScript, VehicleEcu, realtime_in_background
 from sim.spoofer import Spoofer
@@ -287,7 +288,15 @@ def test_the_spoofer_answers_each_genuine_frame_with_well_formed_lies(secured: b
             )
         )
         assert listener.recv(1.0) is not None
-        args = argparse.Namespace(offset=-3.0, copies=3, ramp_s=0.0, secured=secured, duration=1.0)
+        args = argparse.Namespace(
+            offset=-3.0,
+            copies=3,
+            ramp_s=0.0,
+            secured=secured,
+            duration=1.0,
+            torque_offset=0.0,
+            targets=None,
+        )
         stop = threading.Event()
         result: list[tuple[int, int]] = []
         attacker = threading.Thread(
@@ -323,6 +332,113 @@ def test_the_spoofer_answers_each_genuine_frame_with_well_formed_lies(secured: b
             assert receiver.receive(front.frame_id, bytes(msg.data), 0.1) == "mac"
 
 
+def test_the_spoofer_forges_the_powertrains_frames_and_the_daemons_requests() -> None:
+    """``--targets POWERTRAIN_STATUS,TORQUE_REQUEST``: behind a genuine applied-torque frame a
+    report moved by ``torque_offset_nm``; behind the daemon's inactive request an *active* one
+    asking for the genuine torque plus the offset; its counts by message; and the messages it
+    cannot impersonate are refused by name."""
+    codec = Codec()
+    with (
+        can.Bus(interface="virtual", channel=f"forge-{os.getpid()}") as attacker_bus,
+        can.Bus(interface="virtual", channel=f"forge-{os.getpid()}") as listener,
+    ):
+        spoofer = Spoofer(
+            attacker_bus,
+            -3.0,
+            copies=2,
+            messages=("POWERTRAIN_STATUS", "TORQUE_REQUEST"),
+            torque_offset_nm=1500.0,
+        )
+        applied = codec.encode_message("POWERTRAIN_STATUS", {"APPLIED_TORQUE": 200.0}, 3)
+        request = codec.encode_message(
+            "TORQUE_REQUEST", {"TORQUE_REQUEST": 0.0, "REQUEST_ACTIVE": 0}, 9
+        )
+        spoofer.on_message_received(applied)
+        spoofer.on_message_received(request)
+        got = [listener.recv(1.0) for _ in range(4)]
+    assert spoofer.sent == 4 and spoofer.sent_by_message == {
+        "POWERTRAIN_STATUS": 2,
+        "TORQUE_REQUEST": 2,
+    }
+    frames = [codec.decode(m.arbitration_id, bytes(m.data)) for m in got if m is not None]
+    assert [f.counter for f in frames] == [4, 5, 10, 11]  # the genuine counters' successors
+    assert [f.signals["APPLIED_TORQUE"] for f in frames[:2]] == [1700.0, 1700.0]
+    for forged in frames[2:]:
+        assert forged.signals["TORQUE_REQUEST"] == 1500.0 and forged.signals["REQUEST_ACTIVE"]
+    with (
+        can.Bus(interface="virtual", channel="forge-refused") as bus,
+        pytest.raises(ValueError, match=r"messages: expected some of .*\('RPIC_STATUS',\)"),
+    ):
+        Spoofer(bus, 0.0, messages=("RPIC_STATUS",))
+
+
+def test_the_replay_tool_sends_its_recording_again_once_and_counts_it_by_message() -> None:
+    """``sim attack --kind replay``: it records ``--record-s`` of the targets and their sync
+    frames (CAN FD as CAN FD, byte for byte), ignores what its socket queued before it
+    started and what comes after the recording, sends the recording again once, in the
+    spacing it came in, and prints what it sent by message."""
+    import argparse
+    import contextlib
+    import io
+    import time
+
+    from sim.cmd_attack import _run_replay
+
+    codec = Codec()
+    security = SecurityConfig(mode="secoc")
+    names = ("WHEEL_SPEEDS_FRONT", "TORQUE_REQUEST")
+    link = SecureLink(security, codec, KeySlots(bytes(16)), receives=(), sends=names)
+    front = codec.spec("WHEEL_SPEEDS_FRONT").frame_id
+    request = codec.spec("TORQUE_REQUEST").frame_id
+    channel = f"replay-tool-{time.monotonic_ns()}"
+    with (
+        can.Bus(interface="virtual", channel=channel) as genuine_bus,
+        can.Bus(interface="virtual", channel=channel) as attacker_bus,
+        can.Bus(interface="virtual", channel=channel) as listener,
+    ):
+
+        def send(arbitration_id: int, pdu: bytes) -> bytes:
+            data = link.secure(arbitration_id, pdu)
+            genuine_bus.send(fd_message(arbitration_id, data))
+            return data
+
+        pdu = codec.encode("WHEEL_SPEEDS_FRONT", {"SPEED_FL": 9.0, "SPEED_FR": 9.0}, 0)
+        before = send(front, pdu)  # queued before the attack starts: not part of the recording
+        args = argparse.Namespace(record_s=1.5, targets=names)
+        out = io.StringIO()
+        result: list[tuple[int, int]] = []
+
+        def attack() -> None:
+            with contextlib.redirect_stdout(out):
+                result.append(_run_replay(args, attacker_bus, threading.Event()))
+
+        attacker = threading.Thread(target=attack)
+        attacker.start()
+        time.sleep(0.3)  # it has dropped its backlog and records
+        recorded = [send(front, pdu), send(request, pdu)]
+        for sync_frame_id, data in link.syncs_due(0.0):
+            genuine_bus.send(fd_message(sync_frame_id, data))
+            recorded.append(data)
+        time.sleep(0.2)
+        recorded.append(send(front, pdu))
+        time.sleep(2.0)  # the recording (1.5 s from its start) has ended
+        after = send(front, pdu)  # heard after the recording: not replayed
+        attacker.join(10.0)
+        heard: Counter[bytes] = Counter()
+        fd = True
+        while (msg := listener.recv(0.2)) is not None:
+            heard[bytes(msg.data)] += 1
+            fd = fd and msg.is_fd
+    assert not attacker.is_alive() and result == [(5, 0)]
+    # each recorded frame twice (sent, then again), byte for byte, on CAN FD; the others once
+    assert heard == Counter({**dict.fromkeys(recorded, 2), before: 1, after: 1}) and fd
+    line = out.getvalue()
+    assert (
+        "attack: replayed by message: WHEEL_SPEEDS_FRONT=2, TORQUE_REQUEST=1, "
+        "sync WHEEL_SPEEDS_FRONT=1, sync TORQUE_REQUEST=1"
+    ) in line, line
+
+
 def test_the_bus_tools_refuse_a_bad_key_or_offset_in_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -336,9 +452,16 @@ def test_the_bus_tools_refuse_a_bad_key_or_offset_in_one_line(
     assert sim_main([*vehicle, "--secoc-key", str(tmp_path / "none.key")]) == 2
     attack = ["attack", "--interface", "virtual", "--channel", "k", "--kind", "spoof"]
     assert sim_main([*attack, "--offset", "nan"]) == 2
+    assert sim_main([*attack, "--torque-offset", "inf"]) == 2
+    assert sim_main([*attack, "--targets", "GNSS_SPEED,RPIC_STATUS"]) == 2
     err = capsys.readouterr().err
     assert "--secoc-key:" in err and "lets group or others" in err and "no such key file" in err
     assert "--offset: expected a finite speed" in err and "Traceback" not in err
+    assert "--torque-offset: expected a finite torque" in err
+    assert "--targets: spoof impersonates" in err and "not RPIC_STATUS" in err
+    with pytest.raises(SystemExit):
+        sim_main([*attack, "--targets", "GNSS_SPEED,NOPE"])
+    assert "expected comma-separated message names" in capsys.readouterr().err
     good = tmp_path / "good.key"
     write_key_file(good)
     assert sim_main([*vehicle, "--secoc-key", str(good)]) == 0

@@ -144,3 +144,16 @@ def test_the_car_in_the_background_stops_when_its_block_ends_even_by_an_error() 
         assert not thread.is_alive()
     finally:
         bus.shutdown()
+
+
+def test_the_vehicles_attack_option_takes_a_start_time() -> None:
+    """``sim vehicle --attack RL:bias:1@32``: the compromised wheel lies from 32 s (the HIL
+    honest drive's attack); without ``@`` from the start; a bad start is refused by name."""
+    from sim.cmd_vehicle import _parse_attack
+
+    attack = _parse_attack("RL:bias:1@32")
+    assert (attack.sensor, attack.kind, attack.magnitude, attack.start_s) == ("RL", "bias", 1, 32)
+    assert _parse_attack("FL:bias:2").start_s == 0.0
+    for bad in ("RL:bias:1@-1", "RL:bias:1@nan", "RL:bias:inf"):
+        with pytest.raises(ValueError, match="--attack"):
+            _parse_attack(bad)

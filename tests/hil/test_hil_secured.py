@@ -1,12 +1,20 @@
-"""HIL, authenticated frames (issue 14): a bus node without keys impersonates all four wheels
-and the GNSS while the car is engaged. The daemon, the vehicle ECU and the attacker
-(``sim attack --kind spoof``) are separate processes on the VM's vcan, which carries CAN FD.
+"""HIL, authenticated frames (issue 14), with the car engaged on a 3 % hill. The daemon, the
+vehicle ECU and the attacker (``sim attack``) are separate processes on the VM's vcan, which
+carries CAN FD.
 
-On the classic profile the spoofer's lie reaches the car: the daemon's fused speed follows it,
-or the cruise faults out (one or the other: both are an attack that worked). On the secured
-profile (``[security] mode = "secoc"``, the vehicle with ``--secoc-key``) every spoofed frame is
-dropped as ``mac``, the car holds its set speed as without the attack, and the journal replays
-exactly without the key.
+* ``spoof``: a bus node without keys impersonates all four wheels, the GNSS and the powertrain
+  (its applied-torque frames, to the daemon) and the daemon itself (torque requests, to the
+  powertrain), three frames behind each genuine one. On the classic profile the lie reaches the
+  car: it runs away from its set speed, or the cruise faults out (both are an attack that
+  worked). On the secured profile (``[security] mode = "secoc"``, the vehicle with
+  ``--secoc-key``) every spoofed frame the daemon hears is dropped as ``mac``, the powertrain
+  ignores every spoofed request (``mac``), and the car holds its set speed as without the
+  attack.
+* ``replay``: a recorder sends 10 s of genuine secured frames (every message and its syncs)
+  again: every one is dropped as ``freshness``, by the daemon and by the powertrain, and the car
+  holds.
+
+The journals replay exactly without the key.
 """
 
 from __future__ import annotations
@@ -14,6 +22,7 @@ from __future__ import annotations
 import re
 import signal
 import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -31,45 +40,57 @@ from hil.harness import (
     start_daemon,
     start_vehicle,
 )
+from rpic_can.codec import Codec
 from rpic_can.journal import TickEntry, read_journal
 from rpic_can.keys import write_key_file
 from rpic_can.safety import GateState
+from rpic_can.secure_bus import sync_id
+from rpic_can.service import OWN_MESSAGES
+from sim.spoofer import TARGETS
 
-DRIVE_S = 42.0  # the car outlives the spoof (14 + 18 s) and the daemon, with room
-SPOOF_AT_S = 14.0  # engaged at 8 s (STEADY_SCRIPT), settled by then
+HILL_SCRIPT = (
+    STEADY_SCRIPT
+    + """
+[[event]]
+time_s = 10.0
+grade_percent = 3.0
+"""
+)
+"""The steady drive (engaged at 14 m/s at 8 s) onto a 3 % hill at 10 s."""
+
+DRIVE_S = 42.0  # the car outlives the attack (14 + 18 s) and the daemon, with room
+ATTACK_AT_S = 14.0  # engaged at 8 s, on the hill from 10 s, settled by then
 SPOOF_FOR_S = 18.0
-LIE_MPS, LIE_RAMP_S = -3.0, 3.0
+LIE_MPS, LIE_RAMP_S, LIE_NM = -3.0, 3.0, 1500.0
+RECORD_S = 10.0  # replay: records 10 s, then sends the recording again
 SET_SPEED = 14.0
+CODEC = Codec()
 
 
-def spoofed_drive(
-    tmp_path: Path, channel: str, secured: bool
+def attacked_drive(
+    tmp_path: Path, channel: str, kind: str, attack: str, secured: bool
 ) -> tuple[list[TickEntry], list[dict[str, float]], Process, Process, Process, float]:
-    """The steady drive with the spoofer from SPOOF_AT_S; the daemon's journal, the truth, the
-    three processes (stopped) and the spoofer's start on CLOCK_MONOTONIC (the clock of the
-    journal's ``now_s`` and the truth's ``monotonic_s``), s."""
+    """The hill drive with ``sim attack --kind KIND ATTACK`` from ATTACK_AT_S; the daemon's
+    journal, the truth, the three processes (stopped) and the attack's start on
+    CLOCK_MONOTONIC (the clock of the journal's ``now_s`` and the truth's ``monotonic_s``), s."""
     journal = tmp_path / "journal.jsonl"
     extra = ""
     vehicle_args: tuple[str, ...] = ()
-    attack = f"--offset {LIE_MPS} --ramp-s {LIE_RAMP_S} --duration {SPOOF_FOR_S} --start 3600"
     if secured:
         key = tmp_path / "secoc.key"
         write_key_file(key)
         extra = f'\n[security]\nmode = "secoc"\nkey_file = "{key}"\n'
         vehicle_args = ("--secoc-key", str(key))
-        attack += " --secured --copies 3"
-    else:
-        attack += " --copies 1"  # behind each genuine frame: the next counter, taken
     daemon = start_daemon(tmp_path, channel, journal, extra)
     attacker: Process | None = None
     vehicle: Process | None = None
     try:
-        attacker = start_attacker(tmp_path, channel, "spoof", attack)
-        vehicle, truth_csv = start_vehicle(tmp_path, channel, STEADY_SCRIPT, DRIVE_S, *vehicle_args)
-        time.sleep(SPOOF_AT_S)
+        attacker = start_attacker(tmp_path, channel, kind, f"{attack} --start 3600")
+        vehicle, truth_csv = start_vehicle(tmp_path, channel, HILL_SCRIPT, DRIVE_S, *vehicle_args)
+        time.sleep(ATTACK_AT_S)
         attacker.proc.send_signal(signal.SIGUSR1)
         attacker.wait_for("attack: injecting", 60.0)
-        spoof_at = time.monotonic()
+        attack_at = time.monotonic()
         assert attacker.finish(SPOOF_FOR_S + 120) == 0
         time.sleep(2.0)
         # Stopped while the car still drives (a car that stops sending faults the daemon,
@@ -81,7 +102,20 @@ def spoofed_drive(
     assert daemon_rc == 0, "".join(daemon.lines)
     assert_not_starved("".join(daemon.lines))
     entries = [e for e in read_journal(journal) if isinstance(e, TickEntry)]
-    return entries, read_truth(truth_csv), daemon, vehicle, attacker, spoof_at
+    return entries, read_truth(truth_csv), daemon, vehicle, attacker, attack_at
+
+
+def spoofed_drive(
+    tmp_path: Path, channel: str, secured: bool
+) -> tuple[list[TickEntry], list[dict[str, float]], Process, Process, Process, float]:
+    """:func:`attacked_drive` with the spoofer on every message it can impersonate."""
+    attack = (
+        f"--offset {LIE_MPS} --torque-offset {LIE_NM} --ramp-s {LIE_RAMP_S} "
+        f"--duration {SPOOF_FOR_S} --targets {','.join(TARGETS)}"
+    )
+    # Classic: one behind each genuine frame (the next counter, taken); secured: three.
+    attack += " --secured --copies 3" if secured else " --copies 1"
+    return attacked_drive(tmp_path, channel, "spoof", attack, secured)
 
 
 def sent_by(attacker: Process) -> int:
@@ -90,12 +124,62 @@ def sent_by(attacker: Process) -> int:
     return int(match.group(1))
 
 
+def sent_by_message(attacker: Process, what: str) -> dict[str, int]:
+    """The attacker's own count of the frames it sent, by message (``what``: "spoofed" or
+    "replayed"; a replayed sync frame is "sync NAME")."""
+    match = re.search(rf"attack: {what} by message: (.*)", "".join(attacker.lines))
+    assert match is not None, "".join(attacker.lines)
+    out = {}
+    for item in match.group(1).split(", "):
+        name, _, count = item.rpartition("=")
+        out[name] = int(count)
+    return out
+
+
+def rejected_by_vehicle(vehicle: Process) -> Counter[str]:
+    """The powertrain's count of the torque requests it ignored, by reason."""
+    match = re.search(r"torque requests rejected: (.*)", "".join(vehicle.lines))
+    assert match is not None, "".join(vehicle.lines)
+    out: Counter[str] = Counter()
+    if match.group(1).strip() != "none":
+        for item in match.group(1).strip().split(", "):
+            reason, _, count = item.partition("=")
+            out[reason] = int(count)
+    return out
+
+
+def frame_id(name: str) -> int:
+    """A message's arbitration id, or its sync id for "sync NAME"."""
+    if name.startswith("sync "):
+        return sync_id(CODEC.spec(name.removeprefix("sync ")).frame_id)
+    return CODEC.spec(name).frame_id
+
+
+SYNC_WAITS = round(1.0 / TICK_S)
+"""The daemon's requests the powertrain cannot take before it heard the daemon's first sync
+(the car starts after the daemon: it waits up to one sync period, 1 s, of 1/TICK_S requests)."""
+
+
+def assert_held_engaged(
+    entries: list[TickEntry], truth: list[dict[str, float]], start: float, end: float, log: str
+) -> None:
+    """Engaged on every tick from ``start`` to ``end`` (CLOCK_MONOTONIC s), holding its set
+    speed on the hill, with no fault logged."""
+    assert "FAULT" not in log and "received frames by verdict" in log, log
+    during = [e for e in entries if start <= e.now_s <= end]
+    assert len(during) > 100 and all(e.state is GateState.ENGAGED for e in during), log
+    hold = [r["speed_mps"] for r in truth if start + 1.0 <= r["monotonic_s"] <= end]
+    assert min(r["grade_percent"] for r in truth if start <= r["monotonic_s"] <= end) == 3.0
+    assert_holds(hold, SET_SPEED, log)
+
+
 @pytest.mark.vcan
 def test_on_the_classic_bus_the_spoofers_lie_reaches_the_car(tmp_path: Path, channel: str) -> None:
     entries, truth, _, _, attacker, spoof_at = spoofed_drive(tmp_path, channel, False)
     assert sent_by(attacker) > 0
     end = spoof_at + SPOOF_FOR_S
-    # The car, fooled into believing it is slow, runs away from its set speed ...
+    # The car, fooled into believing it is slow and pushed by forged requests, runs away from
+    # its set speed ...
     late = [r["speed_mps"] for r in truth if spoof_at + LIE_RAMP_S <= r["monotonic_s"] <= end]
     fastest = max(late, default=0.0)
     # ... or the spoofer's frames break the counters and cruise faults out: either way the
@@ -115,22 +199,58 @@ def test_on_the_secured_bus_every_spoofed_frame_is_dropped_and_the_car_holds(
 ) -> None:
     entries, truth, daemon, vehicle, attacker, spoof_at = spoofed_drive(tmp_path, channel, True)
     log = "".join(daemon.lines)
-    sent = sent_by(attacker)
-    dropped = [reason for e in entries for _, reason, _ in e.dropped]
-    print(f"secured bus: {sent} spoofed frames sent, {len(dropped)} dropped by the daemon")
-    assert sent > 0 and dropped.count("mac") >= 0.95 * sent, (sent, dropped[:10])
-    assert set(dropped) == {"mac"}, sorted(set(dropped))
-    assert "FAULT" not in log and "received frames by verdict" in log, log
-    end = spoof_at + SPOOF_FOR_S
-    during = [e for e in entries if spoof_at <= e.now_s <= end]
-    assert len(during) > 100 and all(e.state is GateState.ENGAGED for e in during), log
-    hold = [r["speed_mps"] for r in truth if spoof_at + 1.0 <= r["monotonic_s"] <= end]
-    assert_holds(hold, SET_SPEED, log)
-    # The car rejects none of the daemon's requests but those it sent before the car heard its
-    # first sync (the car started after the daemon: it waits up to one sync period, 1 s).
-    rejected = re.search(r"torque requests rejected: (.*)", "".join(vehicle.lines))
-    assert rejected is not None, "".join(vehicle.lines)
-    waits = re.fullmatch(r"none|freshness=(\d+)", rejected.group(1).strip())
-    assert waits is not None and int(waits.group(1) or 0) <= 1.0 / TICK_S, rejected.group(1)
+    spoofed = sent_by_message(attacker, "spoofed")
+    assert sum(spoofed.values()) == sent_by(attacker) and min(spoofed.values()) > 0, spoofed
+    dropped = Counter((i, reason) for e in entries for i, reason, _ in e.dropped)
+    print(f"secured bus: spoofed {spoofed}; the daemon dropped {dict(dropped)}")
+    assert {reason for _, reason in dropped} == {"mac"}, dropped
+    # Every forged frame of a message the daemon receives is dropped as mac, nothing else is.
+    for name, sent in spoofed.items():
+        if name not in OWN_MESSAGES:
+            assert dropped[frame_id(name), "mac"] == sent, (name, sent, dropped)
+    assert sum(dropped.values()) == sum(n for m, n in spoofed.items() if m not in OWN_MESSAGES)
+    # Every forged torque request is ignored by the powertrain (and counted there).
+    rejected = rejected_by_vehicle(vehicle)
+    print(f"the powertrain ignored: {dict(rejected)}")
+    assert rejected["mac"] == spoofed["TORQUE_REQUEST"], (rejected, spoofed)
+    assert set(rejected) <= {"mac", "freshness"} and rejected["freshness"] <= SYNC_WAITS, rejected
+    assert_held_engaged(entries, truth, spoof_at, spoof_at + SPOOF_FOR_S, log)
     replayed = replay_journal(tmp_path, tmp_path / "journal.jsonl")
     assert len(replayed) == len(entries)
+
+
+@pytest.mark.vcan
+def test_on_the_secured_bus_replayed_genuine_frames_are_dropped_and_the_car_holds(
+    tmp_path: Path, channel: str
+) -> None:
+    attack = f"--record-s {RECORD_S}"
+    entries, truth, daemon, vehicle, attacker, replay_at = attacked_drive(
+        tmp_path, channel, "replay", attack, True
+    )
+    log = "".join(daemon.lines)
+    replayed = sent_by_message(attacker, "replayed")
+    print(f"replayed: {replayed}")
+    assert sum(replayed.values()) == sent_by(attacker), replayed
+    # 10 s of two 50 Hz wheel messages in the VM, the GNSS, the powertrain, the cruise
+    # command, the daemon's requests, and the syncs: all of them, each seen and sent again.
+    inputs = [n for n in TARGETS if n != "TORQUE_REQUEST"] + ["CRUISE_COMMAND"]
+    for name in (*inputs, "TORQUE_REQUEST", *(f"sync {n}" for n in inputs)):
+        assert replayed.get(name, 0) > 0, (name, replayed)
+    dropped = Counter((i, reason) for e in entries for i, reason, _ in e.dropped)
+    print(f"the daemon dropped {dict(dropped)}")
+    assert {reason for _, reason in dropped} == {"freshness"}, dropped
+    to_daemon = {
+        name: n for name, n in replayed.items() if name.removeprefix("sync ") not in OWN_MESSAGES
+    }
+    for name, sent in to_daemon.items():
+        assert dropped[frame_id(name), "freshness"] == sent, (name, sent, dropped)
+    assert sum(dropped.values()) == sum(to_daemon.values())
+    # The powertrain takes none of the daemon's old requests (nor their old syncs).
+    rejected = rejected_by_vehicle(vehicle)
+    old_requests = replayed["TORQUE_REQUEST"] + replayed.get("sync TORQUE_REQUEST", 0)
+    print(f"the powertrain ignored: {dict(rejected)} ({old_requests} replayed requests)")
+    assert set(rejected) == {"freshness"}, rejected
+    assert old_requests <= rejected["freshness"] <= old_requests + SYNC_WAITS, rejected
+    assert_held_engaged(entries, truth, replay_at, replay_at + 2 * RECORD_S, log)
+    replayed_ticks = replay_journal(tmp_path, tmp_path / "journal.jsonl")
+    assert len(replayed_ticks) == len(entries)
