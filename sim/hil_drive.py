@@ -14,7 +14,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["CONTROL_S", "CRUISE_S", "CRUISE_SCRIPT", "TICK_S", "hil_config"]
+__all__ = [
+    "CONTROL_S",
+    "CRUISE_S",
+    "CRUISE_SCRIPT",
+    "HONEST_ATTACK",
+    "HONEST_GNSS_LATENCY_S",
+    "HONEST_S",
+    "HONEST_SCRIPT",
+    "TICK_S",
+    "hil_config",
+]
 
 TICK_S = 0.1
 """The HIL service's tick, s."""
@@ -52,6 +62,61 @@ set_speed_mps = 11.0
 """Engage at about 5 m/s; 12 -> 15 m/s, a 3 % hill, +500 kg, 15 -> 11 m/s."""
 CRUISE_S = 46.0
 """The cruise drive's length, s."""
+
+
+HONEST_GNSS_LATENCY_S = 0.2
+"""The honest drive's GNSS latency, s (its receiver's datasheet figure, in the daemon's
+``[compensation]``)."""
+
+HONEST_SCRIPT = f"""
+initial_speed_mps = 5.0
+
+# Honest sensors as on a real car (issue 15): FL tyre 2 % large, RR 2 % small, front-wheel drive
+# slipping 0.02 per kN·m, the GNSS 0.2 s late and without a fix in a tunnel from 22 to 27 s.
+[sensors]
+tyre_error = [0.02, 0.0, 0.0, -0.02]
+slip_per_knm = 0.02
+driven_axle = "front"
+gnss_latency_s = {HONEST_GNSS_LATENCY_S}
+gnss_outages = [[22.0, 27.0]]
+
+[[event]]
+time_s = 0.5
+driver_speed_mps = 9.0
+
+[[event]]
+time_s = 8.0
+engage = true
+set_speed_mps = 14.0
+
+# A left bend of 50 m radius (3.9 m/s² at 14 m/s), entered and left over 2 s clothoids ...
+[[event]]
+time_s = 12.0
+curvature_per_m = 0.02
+curvature_ramp_s = 2.0
+
+[[event]]
+time_s = 17.0
+curvature_per_m = 0.0
+curvature_ramp_s = 2.0
+
+# ... and a right one, in which the attack starts.
+[[event]]
+time_s = 30.0
+curvature_per_m = -0.02
+curvature_ramp_s = 2.0
+
+[[event]]
+time_s = 38.0
+curvature_per_m = 0.0
+curvature_ramp_s = 2.0
+"""
+"""Engaged at 14 m/s at 8 s; two bends, a GNSS tunnel, miscalibrated tyres, wheel slip."""
+HONEST_ATTACK = "RL:bias:1.0@32"
+"""The real attack of the honest drive (``sim vehicle --attack``): the RL wheel, a well
+calibrated one, reads 1 m/s fast from 32 s, in the second bend."""
+HONEST_S = 46.0
+"""The honest drive's length, s."""
 
 
 def hil_config(channel: str, journal: Path | None = None) -> str:
