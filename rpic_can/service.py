@@ -54,6 +54,7 @@ from rpic_can.loop import (
 from rpic_can.safety import FaultCode, GateState, TorqueCommand
 from rpic_can.sdnotify import Notifier, watchdog_interval_s
 from rpic_can.secure_bus import SecureLink, fd_message
+from rpic_can.sensor_compensation import WHEEL_POSITIONS
 from rpic_can.telemetry import (
     Telemetry,
     TickRecord,
@@ -294,13 +295,23 @@ def preflight(config: ServiceConfig) -> list[str]:
 def make_telemetry(config: ServiceConfig, sensor_names: tuple[str, ...]) -> Telemetry:
     """The service's telemetry from the configuration, tolerant: a sink that cannot be opened
     (port in use, folder not writable, rerun-sdk missing) is logged and left out."""
+    wheels = calibrated_wheels(config, sensor_names)
     return Telemetry(
         config.telemetry,
         sensor_names,
         u_limits=(config.safety.torque_min_nm, config.safety.torque_max_nm),
         eta=config.design.eta_mps2,
+        wheel_names=wheels,
         tolerant=True,
     )
+
+
+def calibrated_wheels(config: ServiceConfig, sensor_names: tuple[str, ...]) -> tuple[str, ...]:
+    """The wheels whose calibration the loop learns (none with compensation off), in the
+    order of its :class:`~rpic_can.sensor_compensation.WheelCalibration`."""
+    if not config.compensation.enabled:
+        return ()
+    return tuple(n for n in sensor_names if n in WHEEL_POSITIONS)
 
 
 class _FrameQueue(can.Listener):
@@ -376,6 +387,7 @@ class CruiseService:
         )
         # Telemetry never keeps the controller from starting: a sink that cannot be opened is
         # logged and left out (Telemetry.disabled_sinks), the others go on.
+        self._calibrated = bool(calibrated_wheels(config, self.cruise.sensors))
         self.telemetry = (
             telemetry if telemetry is not None else make_telemetry(config, self.cruise.sensors)
         )
@@ -566,6 +578,7 @@ class CruiseService:
 
     def _record(self, out: TickOutput) -> TickRecord:
         r = out.result
+        calibration = self.cruise.calibration if self._calibrated else None
         return TickRecord(
             tick=r.tick,
             time_s=r.time_s,
@@ -582,6 +595,8 @@ class CruiseService:
             jitter_s=out.lateness_s,
             overruns=out.overruns,
             auth_dropped=None if self.link is None else self.loop.counters.auth_dropped,
+            wheel_scales=None if calibration is None else tuple(calibration.scales),
+            wheel_slips_per_knm=None if calibration is None else tuple(calibration.slip_per_knm),
         )
 
     # ------------------------------------------------------------------ frames out

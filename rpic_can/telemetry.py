@@ -36,6 +36,8 @@ Entities written (rerun 0.41; ``tick`` sequence timeline, ``time`` duration time
 ``timing/jitter_ms``            tick start lateness (ms)
 ``timing/overruns``             cumulative loop overruns (count)
 ``service/auth_dropped``        frames the secured profile dropped so far (count; secoc only)
+``calibration/scale/<wheel>``   a wheel's learnt scale − 1 (%; ``wheel_names`` only)
+``calibration/slip/<wheel>``    a wheel's learnt slip coefficient (% per kN·m)
 ``timing/telemetry_dropped``    records dropped by the hand-off queue so far (count)
 ==============================  ==========================================================
 
@@ -125,6 +127,11 @@ class TickRecord:
         overruns: cumulative loop overruns (count).
         auth_dropped: cumulative frames the secured profile dropped (mac, freshness, lockout,
             budget; count); None on the classic profile.
+        wheel_scales: the wheel calibration's scale of each wheel (dimensionless, 1: the
+            nominal tyre), in the order of the telemetry's ``wheel_names``; None without
+            compensation. Drawn as the deviation from 1 in %.
+        wheel_slips_per_knm: its learnt slip coefficient of each wheel (slip ratio per kN·m
+            of wheel torque), same order; drawn in % per kN·m.
     """
 
     tick: int
@@ -143,6 +150,8 @@ class TickRecord:
     jitter_s: float | None = None
     overruns: int | None = None
     auth_dropped: int | None = None
+    wheel_scales: tuple[float, ...] | None = None
+    wheel_slips_per_knm: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -294,6 +303,9 @@ def make_blueprint(*, state_unit: str = "m/s", input_unit: str = "N·m") -> Any:
                 ),
                 rrb.TextLogView(origin="/service/events", name="Events"),
                 rrb.TimeSeriesView(origin="/timing", name="Loop timing [ms, count]"),
+                rrb.TimeSeriesView(
+                    origin="/calibration", name="Wheel calibration: scale − 1, slip [%]"
+                ),
             ),
             row_shares=[3, 2, 2, 2, 2, 2],
         ),
@@ -312,6 +324,8 @@ class Telemetry:
             entity names, so they must be unique and non-empty and contain no ``/``.
         u_limits: (lower, upper) actuator limits in input units, drawn on the torque plot.
         eta: the specification's η in (state units)²; √η is drawn on the ‖x − r‖ plot.
+        wheel_names: the sensors, among ``sensor_names``, whose calibration the records carry
+            (``TickRecord.wheel_scales``, in this order); empty: none.
         state_unit: unit of the state for labels, e.g. ``"m/s"``.
         input_unit: unit of the input for labels, e.g. ``"N·m"``.
         recording_id: rerun recording id (a fresh one when None).
@@ -340,12 +354,14 @@ class Telemetry:
         *,
         u_limits: tuple[float, float] | None = None,
         eta: float | None = None,
+        wheel_names: Sequence[str] = (),
         state_unit: str = "m/s",
         input_unit: str = "N·m",
         recording_id: str | None = None,
         tolerant: bool = False,
     ) -> None:
         names = tuple(sensor_names)
+        wheels = tuple(wheel_names)
         if isinstance(sensor_names, str) or not names:
             raise ValueError(
                 f"sensor_names: expected a non-empty list of names, got {sensor_names!r}"
@@ -358,6 +374,10 @@ class Telemetry:
                 )
         if len(set(names)) != len(names):
             raise ValueError(f"sensor_names: names must be unique, got {list(names)}")
+        if isinstance(wheel_names, str) or len(set(wheels)) != len(wheels):
+            raise ValueError(f"wheel_names: expected unique sensor names, got {wheel_names!r}")
+        if not set(wheels) <= set(names):
+            raise ValueError(f"wheel_names: {wheels} are not all among sensor_names {names}")
         if u_limits is not None:
             lo, hi = (float(v) for v in u_limits)
             if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
@@ -370,6 +390,7 @@ class Telemetry:
 
         self._config = config
         self._names = names
+        self._wheels = wheels
         self._u_limits = u_limits
         self._eta = eta
         self._state_unit = state_unit
@@ -724,6 +745,18 @@ class Telemetry:
                 ),
                 static=True,
             )
+        for name in self._wheels:
+            color = _SENSOR_COLORS[self._names.index(name) % len(_SENSOR_COLORS)]
+            rec.log(
+                f"calibration/scale/{name}",
+                rr.SeriesLines(names=f"{name} scale − 1 [%]", colors=[color], widths=1.5),
+                static=True,
+            )
+            rec.log(
+                f"calibration/slip/{name}",
+                rr.SeriesLines(names=f"{name} slip [%/kN·m]", colors=[color], widths=1.0),
+                static=True,
+            )
         statics: tuple[tuple[str, Any], ...] = (
             (
                 "speed/estimate",
@@ -792,13 +825,24 @@ class Telemetry:
     def _send(self, items: list[_Item]) -> None:
         records: list[tuple[TickRecord, int]] = []
         events: list[_Event] = []
-        n = len(self._names)
+        n, n_wheels = len(self._names), len(self._wheels)
         for item in items:
             if isinstance(item, _Event):
                 events.append(item)
                 continue
             rec = item[0]
-            if isinstance(rec, TickRecord) and len(rec.raw_speeds) == n and len(rec.trusted) == n:
+            if (
+                isinstance(rec, TickRecord)
+                and len(rec.raw_speeds) == n
+                and len(rec.trusted) == n
+                # calibration is drawn only for the wheels named at construction
+                and (not n_wheels or rec.wheel_scales is None or len(rec.wheel_scales) == n_wheels)
+                and (
+                    not n_wheels
+                    or rec.wheel_slips_per_knm is None
+                    or len(rec.wheel_slips_per_knm) == n_wheels
+                )
+            ):
                 records.append(item)
             else:
                 self._count_invalid()
@@ -975,6 +1019,35 @@ class Telemetry:
         ]
         present, dropped = optional(group_rows("service"), auth)
         send("service/auth_dropped", present, rr.Scalars.columns(scalars=dropped))
+
+        # the wheel calibration (the scales' deviation from 1 and the slips, in %)
+        if self._wheels:
+            rows = group_rows("calibration")
+            present = np.fromiter(
+                (r.wheel_scales is not None and r.wheel_slips_per_knm is not None for r in recs),
+                dtype=bool,
+                count=len(recs),
+            )
+            if rows is not None:
+                present &= rows
+            if present.any():
+                n_wheels = len(self._wheels)
+                chosen = [r for r, p in zip(recs, present, strict=True) if p]
+                scales = np.array([r.wheel_scales for r in chosen], dtype=np.float64)
+                slips = np.array([r.wheel_slips_per_knm for r in chosen], dtype=np.float64)
+                scales = scales.reshape(len(chosen), n_wheels)
+                slips = slips.reshape(len(chosen), n_wheels)
+                for i, name in enumerate(self._wheels):
+                    send(
+                        f"calibration/scale/{name}",
+                        present,
+                        rr.Scalars.columns(scalars=100.0 * (scales[:, i] - 1.0)),
+                    )
+                    send(
+                        f"calibration/slip/{name}",
+                        present,
+                        rr.Scalars.columns(scalars=100.0 * slips[:, i]),
+                    )
 
         # loop timing
         rows = group_rows("timing")

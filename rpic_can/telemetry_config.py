@@ -27,6 +27,7 @@ ENTITY_GROUPS: Final[Mapping[str, str]] = {
     "torque": "torque/requested, torque/applied, torque/limits",
     "service": "service/state, service/fault, service/auth_dropped",
     "timing": "timing/*",
+    "calibration": "calibration/scale/<wheel>, calibration/slip/<wheel>",
 }
 
 _URL_SCHEMES: Final = ("rerun://", "rerun+http://", "rerun+https://")

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 
 from rpic_can import cli
@@ -292,3 +293,43 @@ def test_the_stop_log_names_the_slowest_tick_and_the_collections(
     line = next(r.getMessage() for r in caplog.records if "slowest tick" in r.getMessage())
     assert line.startswith("tick CPU p50 ") and f"; slowest tick k={k}: " in line, line
     assert "garbage collections: " in line, line
+
+
+def test_the_daemon_streams_its_wheel_calibration_to_telemetry(tmp_path: Path) -> None:
+    """Issue 15: the learnt scales and slips are reported live, not only in the state file. A
+    daemon restored from a state file streams them per wheel (calibration/scale/<wheel> as
+    scale − 1 in %, calibration/slip/<wheel> in % per kN·m) from its first tick."""
+    from test_telemetry import read_rrd, scalars
+
+    state = tmp_path / "calibration.json"
+    scales, slips = [1.012, 0.995, 1.0, 0.98], [0.01, 0.02, 0.0, 0.0]
+    state.write_text(
+        json.dumps(
+            {
+                "version": 1,
+                "wheels": ["FL", "FR", "RL", "RR"],
+                "scales": scales,
+                "slip_per_knm": slips,
+                "disagreement_sq": [0.0] * 4,
+                "learnt_s": [60.0] * 4,
+            }
+        )
+    )
+    rrd = tmp_path / "daemon.rrd"
+    config = parse_config(
+        {
+            "bus": {"interface": "virtual", "channel": _channel("calibration")},
+            "compensation": {"state_path": str(state)},
+            "telemetry": {"save_path": str(rrd)},
+        }
+    )
+    service = CruiseService(config, notifier=Notifier({}))
+    service.run(0.3)
+    data = read_rrd(rrd)
+    ticks = data["/speed/estimate"]["tick"]
+    assert len(ticks) > 5
+    for wheel, scale, slip in zip(("FL", "FR", "RL", "RR"), scales, slips, strict=True):
+        assert data[f"/calibration/scale/{wheel}"]["tick"] == ticks
+        np.testing.assert_allclose(scalars(data[f"/calibration/scale/{wheel}"]), 100 * (scale - 1))
+        np.testing.assert_allclose(scalars(data[f"/calibration/slip/{wheel}"]), 100 * slip)
+    assert "/calibration/scale/GNSS" not in data

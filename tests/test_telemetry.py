@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import shutil
@@ -227,6 +228,44 @@ def test_service_state_faults_timing_and_events(tmp_path: Path) -> None:
         "disengaged: too few valid speed sensors",
     ]
     assert [lv[0] for lv in events["TextLog:level"]] == ["INFO", "ERROR"]
+
+
+def test_the_wheel_calibration_is_drawn_in_percent_per_wheel(tmp_path: Path) -> None:
+    """``wheel_names``: each wheel's learnt scale (as its deviation from 1) and slip, in %,
+    under calibration/scale/<wheel> and calibration/slip/<wheel>; a record without them adds
+    no row there; a record with the wrong number of wheels is counted invalid, not drawn."""
+    path = tmp_path / "cal.rrd"
+    wheels = ("wheel_fl", "wheel_rr")
+    records = [
+        dataclasses.replace(
+            r,
+            wheel_scales=None if k == 3 else (1.0 + 0.001 * k, 0.98),
+            wheel_slips_per_knm=None if k == 3 else (0.02, 0.0005 * k),
+        )
+        for k, r in enumerate(_service_records(8))
+    ]
+    bad = dataclasses.replace(records[0], tick=99, wheel_scales=(1.0,))
+    with Telemetry(TelemetryConfig(save_path=path), SENSORS, wheel_names=wheels) as telemetry:
+        for rec in [*records, bad]:
+            telemetry.log(rec)
+    assert telemetry.invalid == 1
+    data = read_rrd(path)
+    kept = [k for k in range(8) if k != 3]
+    assert data["/calibration/scale/wheel_fl"]["tick"] == kept
+    drawn = {e: scalars(rows) for e, rows in data.items() if e.startswith("/calibration")}
+    np.testing.assert_allclose(drawn["/calibration/scale/wheel_fl"], [0.1 * k for k in kept])
+    np.testing.assert_allclose(drawn["/calibration/scale/wheel_rr"], [-2.0] * 7)
+    np.testing.assert_allclose(drawn["/calibration/slip/wheel_fl"], [2.0] * 7)
+    np.testing.assert_allclose(drawn["/calibration/slip/wheel_rr"], [0.05 * k for k in kept])
+    assert "/calibration/scale/gnss" not in data
+    # Without wheel_names the fields are not drawn, and the records are not lost.
+    plain = tmp_path / "plain.rrd"
+    with Telemetry(TelemetryConfig(save_path=plain), SENSORS) as telemetry:
+        for rec in records:
+            telemetry.log(rec)
+    assert telemetry.invalid == 0 and not any(e.startswith("/calibration") for e in read_rrd(plain))
+    with pytest.raises(ValueError, match="wheel_names"):
+        Telemetry(TelemetryConfig(save_path=path), SENSORS, wheel_names=("wheel_xx",))
 
 
 def test_decimation_global_and_per_entity(tmp_path: Path) -> None:
