@@ -16,11 +16,16 @@ honest-sensor compensation (rpic_can/sensor_compensation.py) and once without ("
    of ticks it is excluded after the start, and the fused error p99 after the start (what the
    liar gained). Target: a 1 m/s bias detected within 1 s.
 3. **Calibration against a slow ramp**: a 600 s steady drive at 20 m/s with one wheel (RL)
-   ramping at rates around the calibration's bound (``calibration_rate_per_min`` × speed), and
-   two wheels (RL, RR: within M = 2) ramping together at the bound: how much of the ramp the
-   calibration absorbed (the wheel's scale at the end), and the largest fused error.
+   ramping at rates from a quarter of the calibration's bound (``calibration_rate_per_min`` ×
+   speed) to eight times it, and two wheels (RL, RR: within M = 2) ramping together at the
+   bound: how much of the ramp the calibration absorbed (the wheel's scale at the end), and the
+   largest fused error.
+4. **The largest honest error tolerated**: the same 600 s drive, honest, with the FL tyre's
+   radius error swept from 0 to 6 %: the share of the last 300 s on which FL is trusted, its
+   learnt scale at the end, and the largest fused error.
 
-Prints the tables, writes ``docs/figures/detection.md`` and ``docs/figures/detection.png``.
+Prints the tables, writes ``docs/figures/detection.md``, ``docs/figures/detection.png`` (part
+2) and ``docs/figures/calibration.png`` (parts 3 and 4: the security trade-off as two curves).
 Usage: ``python benchmarks/bench_detection.py [--jobs 2] [--out DIR]``.
 """
 
@@ -49,6 +54,7 @@ from sim.honest_drives import (  # noqa: E402
     honest_config,
     honest_drive,
 )
+from sim.sensor_model import HonestSensors  # noqa: E402
 
 CARS = ("nominal", "city-light-fast", "van-heavy-slow")
 ATTACK_START_S = 30.0
@@ -68,6 +74,10 @@ ATTACKS: tuple[tuple[str, float], ...] = (
 ATTACKED = ("FL", "RL", "GNSS")
 LONG_S = 600.0
 LONG_SPEED_MPS = 20.0
+RAMP_FACTORS = (0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+"""Part 3's ramp rates, as multiples of the calibration's rate bound."""
+TYRE_ERRORS = (0.0, 0.01, 0.02, 0.03, 0.04, 0.05)
+"""Part 4's FL tyre radius errors (relative; the simulator takes up to ±5 %)."""
 
 
 def _trusted_min(rows: list[SimulatedTick]) -> float:
@@ -114,7 +124,7 @@ def attack_job(
     return sensor, kind, magnitude, compensation, delay, excluded, _fused_p99(after)
 
 
-def _long_script() -> DriverScript:
+def _long_script(sensors: HonestSensors = HONEST_CAUSES["tyres"]) -> DriverScript:
     car = get_car("nominal")
     return DriverScript(
         initial_speed_mps=5.0,
@@ -123,8 +133,23 @@ def _long_script() -> DriverScript:
             DriverEvent(0.5, driver_speed_mps=9.0),
             DriverEvent(6.5, engage=True, set_speed_mps=LONG_SPEED_MPS),
         ),
-        sensors=HONEST_CAUSES["tyres"],
+        sensors=sensors,
     )
+
+
+def tolerance_job(error: float) -> tuple[float, float, float, float]:
+    """FL tyre error → (error, FL trusted share of the last 300 s, FL's scale change, largest
+    fused error after 60 s)."""
+    car = get_car("nominal")
+    config = honest_config("tyres", car)
+    loops: list[ControlLoop] = []
+    sensors = HonestSensors(tyre_error=(error, 0.0, 0.0, 0.0))
+    rows = simulate(config, _long_script(sensors), LONG_S, seed=7, on_loop=loops.append)
+    calibration = loops[0].cruise.calibration
+    late = [r.result.trusted[0] for r in rows if r.result.time_s > LONG_S - 300.0]
+    errors = [abs(r.result.estimate_mps - r.true_speed_mps) for r in rows if r.result.time_s > 60]
+    scale = calibration.scales[calibration.wheels.index("FL")] - 1.0
+    return error, float(np.mean(late)), scale, max(errors)
 
 
 def ramp_job(job: tuple[tuple[str, ...], float]) -> tuple[tuple[str, ...], float, float, float]:
@@ -169,6 +194,57 @@ def figure(attacks: list[tuple[str, str, float, bool, float, float, float]], pat
     plt.close(fig)
 
 
+def tradeoff_figure(
+    ramps: list[tuple[tuple[str, ...], float, float, float]],
+    tolerances: list[tuple[float, float, float, float]],
+    bound: float,
+    path: Path,
+) -> None:
+    """Parts 3 and 4 as curves: what a slow ramp gets calibrated in, and the largest honest
+    tyre error the fusion keeps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    single = [r for r in ramps if r[0] == ("RL",)]
+    x = [r[1] / bound for r in single]
+    ax[0].plot(x, [100 * r[2] for r in single], "o-", label="RL scale moved [%]")
+    ax[0].plot(x, [r[3] for r in single], "s--", label="largest fused error [m/s]")
+    ax[0].axvline(1.0, color="k", ls=":", lw=1)
+    ax[0].set_xscale("log", base=2)
+    ax[0].set_xlabel("ramp rate on RL [× the calibration's bound, 0.4 m/s per minute]")
+    ax[0].set_title("an attacker's slow ramp (600 s at 20 m/s)", fontsize=9)
+    errors = [100 * t[0] for t in tolerances]
+    ax[1].plot(errors, [100 * t[1] for t in tolerances], "o-", label="FL trusted, last 300 s [%]")
+    ax[1].set_ylim(0.0, 100.0)
+    ax[1].set_ylabel("trusted [%]")
+    twin = ax[1].twinx()
+    twin.plot(
+        errors,
+        [-100 * t[2] for t in tolerances],
+        "s--",
+        color="tab:orange",
+        label="FL scale learnt, − [%]",
+    )
+    twin.plot(
+        errors, [t[3] for t in tolerances], "^:", color="tab:red", label="largest fused error [m/s]"
+    )
+    twin.set_ylim(0.0, 5.0)
+    twin.legend(fontsize=7, loc="lower right")
+    ax[1].axhline(60.0, color="k", ls=":", lw=1)
+    ax[1].set_xlabel("FL tyre radius error [%] (honest)")
+    ax[1].set_title("the largest honest error kept (the same drive, no attack)", fontsize=9)
+    for a in ax:
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=7)
+    fig.suptitle("What the wheel calibration absorbs: a lie, and an honest error")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--jobs", type=int, default=2)
@@ -182,15 +258,15 @@ def main() -> int:
     ]
     # the default calibration rate at 20 m/s, m/s per s
     bound = CompensationConfig().calibration_rate_per_min / 60.0 * LONG_SPEED_MPS
-    ramp_jobs = [(("RL",), f * bound) for f in (0.25, 0.5, 1.0, 2.0, 4.0)]
+    ramp_jobs = [(("RL",), f * bound) for f in RAMP_FACTORS]
     ramp_jobs.append((("RL", "RR"), bound))
     with Pool(args.jobs) as pool:
         honest = pool.map(honest_job, honest_jobs, chunksize=1)
         attacks = pool.map(attack_job, attack_jobs, chunksize=1)
         ramps = pool.map(ramp_job, ramp_jobs, chunksize=1)
-    lines = [
-        f"{len(honest) + len(attacks) + len(ramps)} runs in {time.perf_counter() - started:.0f} s"
-    ]
+        tolerances = pool.map(tolerance_job, TYRE_ERRORS, chunksize=1)
+    runs = len(honest) + len(attacks) + len(ramps) + len(tolerances)
+    lines = [f"{runs} runs in {time.perf_counter() - started:.0f} s"]
     lines.append("1. honest sensors, fleet drive: lowest trusted share / fused error p99 (m/s)")
     lines.append(
         f"  {'cause':14s}"
@@ -236,12 +312,21 @@ def main() -> int:
             f"  {'+'.join(wheels):6s} ramp {rate * 60:.3f} m/s/min ({rate / bound:.2f} × bound): "
             f"RL scale moved {absorbed * 100:.2f} %, largest fused error {largest:.3f} m/s"
         )
+    lines.append(
+        "4. the largest honest error tolerated (the same drive, no attack, FL tyre error swept)"
+    )
+    for error, share, scale, largest in tolerances:
+        lines.append(
+            f"  FL tyre {error * 100:+.1f} %: trusted {share * 100:5.1f} % of the last 300 s, "
+            f"scale learnt {scale * 100:+.2f} %, largest fused error {largest:.3f} m/s"
+        )
     text = "\n".join(lines)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "detection.md").write_text("```\n" + text + "\n```\n", encoding="utf-8")
     figure(attacks, args.out / "detection.png")
-    print(f"wrote {args.out / 'detection.png'} and {args.out / 'detection.md'}")
+    tradeoff_figure(ramps, tolerances, bound, args.out / "calibration.png")
+    print(f"wrote {args.out / 'detection.png'}, {args.out / 'calibration.png'} and detection.md")
     return 0
 
 
