@@ -8,7 +8,10 @@ Prints, for this machine:
 - the daemon's whole decision per tick, ``CruiseControl.tick`` with the default vehicle-form
   controller (fusion, Kalman filter, lag identification, α design, reference, bounded plan,
   gate), on closed-loop fleet drives: p50/p99 per tick and per planning tick, as a share of a
-  10 ms tick (target: p99 <= 2 %, plan included).
+  10 ms tick (target: p99 <= 2 %, plan included);
+- what the honest-sensor compensation (``[compensation]``: cornering, wheel calibration,
+  GNSS latency) costs in that tick: the same snapshots through a second ``CruiseControl``
+  with ``compensation.enabled = false``, the two timed alternately.
 
 Ratios are measured in one run, interleaved, so machine noise affects both sides alike.
 Run: ``.venv/bin/python benchmarks/bench_core.py``.
@@ -164,12 +167,67 @@ def bench_cruise_tick() -> None:
     print(f"  planning ticks only ({p.size}): p50 {q50:.1f} µs, p99 {q99:.1f} µs")
 
 
+def bench_compensation() -> None:
+    """The compensation's share of ``CruiseControl.tick``: the nominal car's fleet drive with
+    honest imperfect sensors (cause ``all``: tyres, slip, GNSS latency, a tunnel, bends); every
+    snapshot goes through a compensating and a plain ``CruiseControl``, in alternating order
+    (the compensating one drives the car)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from rpic_can.codec import Codec
+    from rpic_can.cruise import CruiseControl
+    from rpic_can.validity import Receiver
+    from sim.ecu import VehicleEcu
+    from sim.fleet import get_car
+    from sim.honest_drives import honest_config, honest_drive
+
+    car = get_car("nominal")
+    drive = honest_drive("all", car)
+    on_config = honest_config("all", car)
+    off_config = honest_config("all", car, compensation=False)
+    codec = Codec()
+    ecu = VehicleEcu(drive.script, codec=codec, seed=1)
+    receiver = Receiver(codec, on_config.validity)
+    on, off = CruiseControl(on_config), CruiseControl(off_config)
+    on.warm_up()
+    off.warm_up()
+    request_id = codec.spec("TORQUE_REQUEST").frame_id
+    tick_s = on_config.loop.tick_s
+    times: dict[bool, list[float]] = {True: [], False: []}
+    for k in range(round(drive.duration_s / tick_s)):
+        now = k * tick_s
+        for msg in ecu.frames_due():
+            receiver.feed(msg.arbitration_id, bytes(msg.data), now)
+        snapshot = receiver.evaluate(now)
+        order = ((on, True), (off, False)) if k % 2 else ((off, False), (on, True))
+        for cruise, compensating in order:
+            start = time.perf_counter()
+            out = cruise.tick(snapshot)
+            times[compensating].append(time.perf_counter() - start)
+            if compensating:
+                result = out
+        signals = {
+            "TORQUE_REQUEST": result.command.torque_nm,
+            "REQUEST_ACTIVE": int(result.command.active),
+        }
+        ecu.on_frame(request_id, codec.encode("TORQUE_REQUEST", signals, k % 16), now)
+        ecu.advance(tick_s)
+    with_, without = (np.array(times[b]) * 1e6 for b in (True, False))
+    w50, o50 = float(np.median(with_)), float(np.median(without))
+    w99, o99 = (float(np.percentile(x, 99)) for x in (with_, without))
+    print(
+        f"compensation in CruiseControl.tick ({with_.size} ticks, honest sensors 'all'): p50 "
+        f"{w50:.1f} µs with, {o50:.1f} µs without (+{w50 - o50:.1f} µs, ratio "
+        f"{w50 / o50:.2f}); p99 {w99:.1f} / {o99:.1f} µs"
+    )
+
+
 def main() -> int:
     print(f"python {sys.version.split()[0]}, numpy {np.__version__}")
     bench_fusion()
     bench_step()
     bench_tick()
     bench_cruise_tick()
+    bench_compensation()
     return 0
 
 
