@@ -156,7 +156,21 @@ HIL_VM_S = "2400"
 ``$RPIC_CAN_HIL_VM_TIMEOUT_S`` sets another (a loaded host can need three times as long). Each
 test's own budget (tests/hil/harness.py) says which one a starved VM could not finish."""
 COMPILED_FOR_THE_VM = ("rpic_can", "sim", "tests", "tools")
-HIL_PYTEST = ("-m", "pytest", "-m", "vcan", "tests/hil", "-p", "no:cacheprovider")
+HIL_PYTEST = (
+    "-m",
+    "pytest",
+    "-m",
+    "vcan",
+    "tests/hil",
+    "-p",
+    "no:cacheprovider",
+    # pytest-timeout's 600 s covers the test's own body only. On a loaded host the emulated VM
+    # took minutes to format one starved test's failure (pytest reads the source of every
+    # frame); with the alarm still armed it fired in the middle of that report, pytest ended
+    # in an INTERNALERROR, and the rest of the suite never ran.
+    "-o",
+    "timeout_func_only=true",
+)
 
 
 def _pytest_rc(rc: int) -> int:

@@ -54,7 +54,6 @@ from rpic_can.loop import (
 from rpic_can.safety import FaultCode, GateState, TorqueCommand
 from rpic_can.sdnotify import Notifier, watchdog_interval_s
 from rpic_can.secure_bus import SecureLink, fd_message
-from rpic_can.sensor_compensation import WHEEL_POSITIONS
 from rpic_can.telemetry import (
     Telemetry,
     TickRecord,
@@ -292,10 +291,12 @@ def preflight(config: ServiceConfig) -> list[str]:
     return warnings
 
 
-def make_telemetry(config: ServiceConfig, sensor_names: tuple[str, ...]) -> Telemetry:
+def make_telemetry(
+    config: ServiceConfig, sensor_names: tuple[str, ...], wheels: tuple[str, ...] = ()
+) -> Telemetry:
     """The service's telemetry from the configuration, tolerant: a sink that cannot be opened
-    (port in use, folder not writable, rerun-sdk missing) is logged and left out."""
-    wheels = calibrated_wheels(config, sensor_names)
+    (port in use, folder not writable, rerun-sdk missing) is logged and left out. ``wheels``:
+    the sensors whose learnt calibration the records carry."""
     return Telemetry(
         config.telemetry,
         sensor_names,
@@ -304,14 +305,6 @@ def make_telemetry(config: ServiceConfig, sensor_names: tuple[str, ...]) -> Tele
         wheel_names=wheels,
         tolerant=True,
     )
-
-
-def calibrated_wheels(config: ServiceConfig, sensor_names: tuple[str, ...]) -> tuple[str, ...]:
-    """The wheels whose calibration the loop learns (none with compensation off), in the
-    order of its :class:`~rpic_can.sensor_compensation.WheelCalibration`."""
-    if not config.compensation.enabled:
-        return ()
-    return tuple(n for n in sensor_names if n in WHEEL_POSITIONS)
 
 
 class _FrameQueue(can.Listener):
@@ -387,9 +380,12 @@ class CruiseService:
         )
         # Telemetry never keeps the controller from starting: a sink that cannot be opened is
         # logged and left out (Telemetry.disabled_sinks), the others go on.
-        self._calibrated = bool(calibrated_wheels(config, self.cruise.sensors))
+        wheels = self.cruise.calibration.wheels if config.compensation.enabled else ()
+        self._calibrated = bool(wheels)
         self.telemetry = (
-            telemetry if telemetry is not None else make_telemetry(config, self.cruise.sensors)
+            telemetry
+            if telemetry is not None
+            else make_telemetry(config, self.cruise.sensors, tuple(wheels))
         )
         self._own_bus = bus is None
         try:

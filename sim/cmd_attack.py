@@ -266,13 +266,9 @@ def _run_replay(
     start = time.monotonic()
     line = DelayLine(ids, args.record_s, until_s=start + args.record_s)
     sent, failed, by_id = _run_line(line, bus, stop, start + 2.0 * args.record_s + 0.1)
-    names_by_id = {spec.frame_id: spec.name for spec in codec.specs}
-    counts = ", ".join(
-        f"{names_by_id.get(i, '')}={n}"
-        if i in names_by_id
-        else f"sync {names_by_id[i - 0x400]}={n}"
-        for i, n in sorted(by_id.items())
-    )
+    label = {spec.frame_id: spec.name for spec in codec.specs}
+    label |= {sync_id(spec.frame_id): f"sync {spec.name}" for spec in codec.specs}
+    counts = ", ".join(f"{label[i]}={n}" for i, n in sorted(by_id.items()))
     print(f"attack: replayed by message: {counts or 'none'}", flush=True)
     return sent, failed
 

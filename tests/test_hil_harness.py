@@ -9,7 +9,15 @@ from pathlib import Path
 
 import pytest
 from hil import harness
-from hil.harness import TEST_BUDGET_S, Budget, Process, assert_not_starved, starvation
+from hil.harness import (
+    TEST_BUDGET_S,
+    Budget,
+    Process,
+    assert_not_starved,
+    car_starvation,
+    read_truth,
+    starvation,
+)
 
 SLEEPER = [sys.executable, "-c", "import time; print('up', flush=True); time.sleep(60)"]
 
@@ -87,3 +95,35 @@ def test_a_process_that_misses_its_own_timeout_is_not_called_starved(tmp_path: P
     finally:
         process.proc.kill()
         process.proc.wait(30)
+
+
+def _truth(behind_s: list[float], step_s: float = 0.02) -> list[dict[str, float]]:
+    """Truth rows of a car whose world is ``behind_s[k]`` behind real time at step k."""
+    return [
+        {"time_s": k * step_s, "monotonic_s": 1000.0 + k * step_s + b, "speed_mps": 10.0}
+        for k, b in enumerate(behind_s)
+    ]
+
+
+def test_a_car_that_ran_in_real_time_was_not_starved() -> None:
+    """A quiet VM: up to 40 ms behind now and then (measured: 24–40 ms at worst)."""
+    assert car_starvation(_truth([0.0, 0.04, -0.01, 0.02] * 500)) is None
+    assert car_starvation([]) is None
+    # a few late steps (at most 1 %) are jitter, not starvation
+    assert car_starvation(_truth([0.0] * 990 + [0.5] * 10)) is None
+
+
+def test_a_car_whose_world_fell_behind_real_time_says_starved(tmp_path: Path) -> None:
+    """The loaded run's car (one CPU burner beside the VM): 0.23 s behind at the median. Its
+    ride measured +2.31 m/s² against the envelope's 2.1, which blamed the controller; now the
+    truth log itself fails, saying the VM was starved."""
+    why = car_starvation(_truth([0.0] * 900 + [0.3] * 100))
+    assert why is not None and "100 of its 1000 steps" in why and "0.30 s" in why
+    path = tmp_path / "truth.csv"
+    rows = _truth([0.0] * 10 + [1.0] * 10)
+    path.write_text(
+        "time_s,speed_mps,monotonic_s\n"
+        + "".join(f"{r['time_s']},{r['speed_mps']},{r['monotonic_s']}\n" for r in rows)
+    )
+    with pytest.raises(pytest.fail.Exception, match="the VM was starved.*car's own truth"):
+        read_truth(path)

@@ -336,6 +336,45 @@ def assert_holds(speeds: list[float], set_speed: float, why: str) -> None:
     assert worst < TRACK_MAX_MPS and rms < TRACK_RMS_MPS, f"max {worst}, rms {rms}\n{why}"
 
 
+CAR_LATE_S = 0.1
+"""A simulated car whose world runs this far behind real time (s) is not a car any more: on a
+quiet VM it runs at most 24–40 ms behind (the cruise and honest drives), on a host with one CPU
+burner beside the VM it ran 0.23 s behind at the median and 1.08 s at worst."""
+
+
+def car_starvation(truth: list[dict[str, float]]) -> str | None:
+    """Why the car's own truth says the VM starved it, or None.
+
+    ``python -m sim vehicle`` steps its world on absolute deadlines, and catches up when it is
+    late; each truth row has its simulated ``time_s`` and the ``monotonic_s`` it was written at.
+    How far the world ran behind real time is the growth of ``monotonic_s − time_s`` since the
+    first row. A car that ran more than CAR_LATE_S behind on more than STARVED_SHARE of its
+    steps sent its frames late and in bursts and took the daemon's requests late: its ride and
+    tracking say nothing about the daemon then."""
+    if not truth:
+        return None
+    m0, t0 = truth[0]["monotonic_s"], truth[0]["time_s"]
+    behind = [(r["monotonic_s"] - m0) - (r["time_s"] - t0) for r in truth]
+    late = sum(b > CAR_LATE_S for b in behind)
+    if late <= STARVED_SHARE * len(behind):
+        return None
+    return (
+        f"the simulated car ran more than {CAR_LATE_S * 1e3:.0f} ms behind real time on {late} "
+        f"of its {len(behind)} steps (at worst {max(behind):.2f} s)"
+    )
+
+
 def read_truth(path: Path) -> list[dict[str, float]]:
+    """The car's truth log. Fails first, saying the VM was starved, when the car's own clock
+    says its world ran behind real time (:func:`car_starvation`): every judgement of a drive
+    rests on a car that ran in real time."""
     with path.open(encoding="utf-8") as src:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(src)]
+        truth = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(src)]
+    why = car_starvation(truth)
+    if why is not None:
+        pytest.fail(
+            f"the VM was starved, not the controller at fault: {why} (counted from the car's "
+            "own truth log); run the vcan suite on a less loaded host",
+            pytrace=False,
+        )
+    return truth
