@@ -362,6 +362,7 @@ def _run_spoof(args: argparse.Namespace, bus: can.BusABC, stop: threading.Event)
         notifier.stop()
     counts = ", ".join(f"{name}={n}" for name, n in spoofer.sent_by_message.items())
     print(f"attack: spoofed by message: {counts}", flush=True)
+    print(f"attack: {spoofer.stale} genuine frames heard too late to answer", flush=True)
     return spoofer.sent, 0
 
 

@@ -63,6 +63,11 @@ class Spoofer(can.Listener):
             first forged frame claims to be (the next ones count on from there). Far enough
             ahead to be fresh even when the spoofer answers late (in the emulated VM it lagged
             by more than 8 frames), and within the receiver's acceptance window.
+        max_age_s: a genuine frame heard longer ago than this (by its bus timestamp, s) is not
+            answered: an attacker answers the traffic it hears, and its answer to a stale frame
+            would only be refused as ``freshness`` (a tool's artefact: a low-priority spoofer in
+            the VM fell 2 s behind and 90 of its answers counted so). Counted in
+            :attr:`stale`.
         layout: the secured profile's layout, or None for the classic profile.
         messages: the messages to impersonate, from :data:`TARGETS` (default: all four wheels
             and the GNSS).
@@ -82,6 +87,7 @@ class Spoofer(can.Listener):
         ramp_s: float = 0.0,
         lead: int = 100,
         torque_offset_nm: float = 0.0,
+        max_age_s: float = 1.0,
     ) -> None:
         names = tuple(messages)
         unknown = [n for n in names if n not in TARGETS]
@@ -104,10 +110,16 @@ class Spoofer(can.Listener):
         """Frames sent so far."""
         self.sent_by_message: dict[str, int] = dict.fromkeys(names, 0)
         """Frames sent so far, by message name."""
+        self.max_age_s = max_age_s
+        self.stale = 0
+        """Genuine frames not answered because they were older than ``max_age_s``."""
 
     def on_message_received(self, msg: can.Message) -> None:
         name = self._targets.get(msg.arbitration_id)
         if name is None or msg.is_error_frame or msg.is_remote_frame:
+            return
+        if msg.timestamp and time.time() - msg.timestamp > self.max_age_s:
+            self.stale += 1
             return
         data = bytes(msg.data)
         try:

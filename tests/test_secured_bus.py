@@ -335,8 +335,10 @@ def test_the_spoofer_answers_each_genuine_frame_with_well_formed_lies(secured: b
 def test_the_spoofer_forges_the_powertrains_frames_and_the_daemons_requests() -> None:
     """``--targets POWERTRAIN_STATUS,TORQUE_REQUEST``: behind a genuine applied-torque frame a
     report moved by ``torque_offset_nm``; behind the daemon's inactive request an *active* one
-    asking for the genuine torque plus the offset; its counts by message; and the messages it
-    cannot impersonate are refused by name."""
+    asking for the genuine torque plus the offset; its counts by message; a frame heard too long
+    ago left unanswered; and the messages it cannot impersonate are refused by name."""
+    import time
+
     codec = Codec()
     with (
         can.Bus(interface="virtual", channel=f"forge-{os.getpid()}") as attacker_bus,
@@ -356,6 +358,11 @@ def test_the_spoofer_forges_the_powertrains_frames_and_the_daemons_requests() ->
         spoofer.on_message_received(applied)
         spoofer.on_message_received(request)
         got = [listener.recv(1.0) for _ in range(4)]
+        # a frame heard 2 s ago is not answered (its answer would be stale), but counted
+        old = codec.encode_message("POWERTRAIN_STATUS", {"APPLIED_TORQUE": 200.0}, 4)
+        old.timestamp = time.time() - 2.0
+        spoofer.on_message_received(old)
+        assert spoofer.stale == 1 and listener.recv(0.2) is None
     assert spoofer.sent == 4 and spoofer.sent_by_message == {
         "POWERTRAIN_STATUS": 2,
         "TORQUE_REQUEST": 2,

@@ -218,11 +218,24 @@ def start_daemon(
     return daemon
 
 
+ATTACKER_NICE = 10
+"""On a car the attacker is a node of its own, with its own CPU. In the VM it shares the two
+vCPUs with the daemon and the simulated car: at the normal priority the secured spoofer (three
+forged frames behind each genuine one) left the car's world up to 1.2 s behind real time on a
+quiet VM, and the replayer 0.5 s (``car_starvation``). It therefore runs at a lower priority: it
+still sends everything it means to (each test counts what it sent), only later when the VM is
+busy."""
+
+
 def start_attacker(tmp_path: Path, channel: str, kind: str, args: str) -> Process:
     """``python -m sim attack --kind KIND ARGS``; returns once it is on the bus. Pass
     ``--start 3600`` and send SIGUSR1 to start it exactly when needed."""
     attacker = Process(
-        [*SIM, "attack", "--channel", channel, "--kind", kind, *args.split()],
+        [
+            *("nice", "-n", str(ATTACKER_NICE)),
+            *(*SIM, "attack", "--channel", channel, "--kind", kind),
+            *args.split(),
+        ],
         tmp_path / "attacker.log",
     )
     budget().note("attacker started", attacker.wait_for(f"attack: {kind}", START_TIMEOUT_S))
@@ -234,6 +247,13 @@ def kill_leftovers(*processes: Process | None) -> None:
     for p in processes:
         if p is not None and p.proc.poll() is None:
             p.proc.kill()
+
+
+CAR_NICE = -15
+"""The simulated car runs first, above the daemon's ``Nice=`` (-10): a HIL rig runs its plant in
+real time, and a car's physics never waits. At the normal priority, in the secured drives, the
+daemon verifying every genuine and forged frame (nice -10) left the car's world up to 1 s behind
+real time on a quiet VM (``car_starvation``); the daemon, not the car, must feel the VM's limit."""
 
 
 def start_vehicle(
@@ -248,7 +268,8 @@ def start_vehicle(
         f"--script {script_path} --truth {truth_csv} --truth-every 1"
     )
     vehicle = Process(
-        [*SIM, "vehicle", "--channel", channel, *args.split(), *extra], tmp_path / "vehicle.log"
+        ["nice", "-n", str(CAR_NICE), *SIM, "vehicle", "--channel", channel, *args.split(), *extra],
+        tmp_path / "vehicle.log",
     )
     budget().note("vehicle started", vehicle.wait_for("vehicle: running", START_TIMEOUT_S))
     return vehicle, truth_csv
