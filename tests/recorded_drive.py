@@ -27,6 +27,7 @@ import can
 
 from rpic_can.config import ServiceConfig, parse_config
 from rpic_can.cruise import TickResult
+from rpic_can.safety import GateState
 from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService
 from sim.ecu import DriverEvent, DriverScript, SensorAttack, VehicleEcu, realtime_in_background
@@ -39,6 +40,11 @@ STALL_AT_S = 5.0  # engaged, FL attacked
 STALL_S = 0.2
 FAIL_SENDS_FROM_S = 7.2  # re-engaged after the overrun fault
 FAIL_SENDS = 22  # ticks in a row whose sends fail
+ENGAGED_BEFORE_FAILING = 60
+"""The sends fail no sooner than this many ticks after the loop's own record of the
+re-engagement (besides FAIL_SENDS_FROM_S): the replay tests judge a window after it. Placed by
+the clock alone, a fresh clone's CI run left only 37 ticks between the two (112-113 on a quiet
+run), and two replay tests that judge that window failed."""
 MAX_BYTES = 320 * 1024  # the drive writes ~420 kB: exactly one rotation
 
 SCRIPT = DriverScript(
@@ -113,7 +119,10 @@ def recorded_drive() -> Drive:
     current = [0]
     origin = [0.0]  # the car's clock starts with its thread
     stall_tick: list[int] = []
+    left_engaged: list[int] = []  # the overrun fault, as the loop recorded it
+    reengaged: list[int] = []
     fail_from: list[int] = []
+    timeline: list[str] = []  # what a failed placement says
 
     def tick(snapshot: Any) -> TickResult:
         result = original_tick(snapshot)
@@ -121,9 +130,22 @@ def recorded_drive() -> Drive:
         t_s = snapshot.time_s - origin[0]
         if not stall_tick and t_s >= STALL_AT_S:
             stall_tick.append(result.tick)
+            timeline.append(f"stall at tick {result.tick}, {t_s:.2f} s")
             time.sleep(STALL_S)  # longer than loop.overrun_fault_s (0.1 s)
-        if not fail_from and t_s >= FAIL_SENDS_FROM_S:
+        if stall_tick and not left_engaged and result.state is not GateState.ENGAGED:
+            left_engaged.append(result.tick)
+            timeline.append(f"left engaged at tick {result.tick}, {t_s:.2f} s")
+        if left_engaged and not reengaged and result.state is GateState.ENGAGED:
+            reengaged.append(result.tick)
+            timeline.append(f"re-engaged at tick {result.tick}, {t_s:.2f} s")
+        if (
+            not fail_from
+            and reengaged
+            and t_s >= FAIL_SENDS_FROM_S
+            and result.tick >= reengaged[0] + ENGAGED_BEFORE_FAILING
+        ):
             fail_from.append(result.tick)
+            timeline.append(f"sends fail from tick {result.tick}, {t_s:.2f} s")
         return result
 
     service.cruise.tick = tick  # type: ignore[method-assign]
@@ -147,6 +169,9 @@ def recorded_drive() -> Drive:
         logger.stop()
         for bus in (ecu_bus, service_bus, log_bus):
             bus.shutdown()
+    assert stall_tick and left_engaged and fail_from, (
+        f"the drive did not run its script: {timeline}"
+    )
     return Drive(
         directory=directory,
         journal=journal,
