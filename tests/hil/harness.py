@@ -222,9 +222,9 @@ ATTACKER_NICE = 10
 """On a car the attacker is a node of its own, with its own CPU. In the VM it shares the two
 vCPUs with the daemon and the simulated car: at the normal priority the secured spoofer (three
 forged frames behind each genuine one) left the car's world up to 1.2 s behind real time on a
-quiet VM, and the replayer 0.5 s (``car_starvation``). It therefore runs at a lower priority: it
-still sends everything it means to (each test counts what it sent), only later when the VM is
-busy."""
+quiet VM, and the replayer 0.5 s (``car_starvation``). It therefore runs at a lower priority:
+later when the VM is busy, answering only what it heard within the last second
+(``sim.spoofer.Spoofer.max_age_s``); each test counts what it sent."""
 
 
 def start_attacker(tmp_path: Path, channel: str, kind: str, args: str) -> Process:
