@@ -208,7 +208,7 @@ def _unit_model(gamma: float, delay: int, periods: int, p: int, dt: float, w: fl
         diff=diff,
         steps=np.arange(1.0, periods + 1),
         h=h,
-        inverse=np.linalg.inv(h),
+        inverse=np.asarray(np.linalg.inv(h), dtype=np.float64),
     )
 
 

@@ -196,7 +196,10 @@ def settled_mask(
     idx = np.arange(rising.size)
     last_event = np.maximum.accumulate(np.where(rising | changed, idx, -1))
     eng = np.asarray(engaged, dtype=bool)
-    return eng & (last_event >= 0) & (idx - last_event >= settle_ticks(tick_s, settle_s))
+    settled: BoolArray = (
+        eng & (last_event >= 0) & (idx - last_event >= settle_ticks(tick_s, settle_s))
+    )
+    return settled
 
 
 class Settling:
