@@ -15,6 +15,7 @@ from hil.harness import (
     Process,
     assert_not_starved,
     car_starvation,
+    lost_frames,
     read_truth,
     starvation,
 )
@@ -37,6 +38,32 @@ def test_skipped_deadlines_or_a_latched_overrun_fault_say_starved() -> None:
     assert "LOOP_OVERRUN latched" in (starvation(late) or "")
     with pytest.raises(pytest.fail.Exception, match="the VM was starved, not the controller"):
         assert_not_starved("stopped after 500 ticks, 100 overruns")
+
+
+QUIET = (
+    "INFO rpic_can.service: stopped after 1129 ticks, 0 overruns\n"
+    "INFO rpic_can.service: received frames by verdict: freshness=1717, ok=8712, stale=3\n"
+)
+LOADED = (  # the sensor-fault drive with one CPU burner beside the VM
+    "INFO rpic_can.service: stopped after 1129 ticks, 4 overruns\n"
+    "INFO rpic_can.service: received frames by verdict: bus_silent=1, counter=6, ok=7037, "
+    "stale=5\n"
+)
+
+
+def test_frames_dropped_for_their_counters_say_the_bus_lost_or_reordered_them() -> None:
+    assert lost_frames(QUIET) is None
+    assert lost_frames("received frames by verdict: none received") is None
+    why = lost_frames(LOADED)
+    assert why is not None and "dropped 6 of the car's frames" in why
+    # a restarted daemon: both processes' lines count
+    assert "dropped 8 " in (lost_frames(LOADED + "received frames by verdict: counter=2\n") or "")
+    assert_not_starved(QUIET, counters_are_the_cars=True)
+    # 4 skipped deadlines of 1133 are not starvation by themselves, and a drive in which an
+    # attacker breaks counters on purpose is not judged by them
+    assert_not_starved(LOADED)
+    with pytest.raises(pytest.fail.Exception, match="VM was starved.*out of order"):
+        assert_not_starved(LOADED, counters_are_the_cars=True)
 
 
 def test_the_budget_is_below_pytests_own_timeout() -> None:

@@ -336,11 +336,37 @@ def starvation(log: str) -> str | None:
     return "; ".join(reasons) or None
 
 
-def assert_not_starved(log: str) -> None:
+def lost_frames(log: str) -> str | None:
+    """Why the daemon's verdict counts say the VM's bus lost or reordered the car's frames, or
+    None: any frame dropped for a broken alive counter (its "received frames by verdict:" line).
+
+    The car steps every message's counter, and a quiet VM's vcan delivers each of its frames, in
+    order. A VM starved by a loaded host did not, in two drives with one CPU burner beside it:
+    in the sensor-fault drive a wheel frame came out behind the next one (its kernel timestamp
+    19 ms earlier: a vCPU the host had taken held it back), which cost three frames of each wheel
+    message at once and faulted the car; in the secured replay the daemon accounted for only 365
+    of 500 replayed frames of one message, dropped 235 genuine frames for their counters (jumps
+    of 2-4: frames missing), and faulted on a stale powertrain.
+    Judge only drives in which no one else breaks counters (a classic spoofer does, on
+    purpose)."""
+    counted = re.findall(r"received frames by verdict: .*?\bcounter=(\d+)", log)
+    dropped = sum(int(n) for n in counted)
+    if dropped == 0:
+        return None
+    return (
+        f"the daemon dropped {dropped} of the car's frames for a broken alive counter: the VM's "
+        "bus lost them or delivered them out of order"
+    )
+
+
+def assert_not_starved(log: str, *, counters_are_the_cars: bool = False) -> None:
     """Fail first, and say so, when the VM did not give the daemon its deadlines: the drive's
     tracking, envelope and frame timing cannot be judged then (a loaded host starves the
-    emulated CPU), and an error about them would blame the controller."""
-    why = starvation(log)
+    emulated CPU), and an error about them would blame the controller.
+    ``counters_are_the_cars``: no one but the car breaks alive counters in this drive, so a
+    counter drop means the VM's bus lost or reordered frames (:func:`lost_frames`)."""
+    reasons = [starvation(log), lost_frames(log) if counters_are_the_cars else None]
+    why = "; ".join(r for r in reasons if r is not None) or None
     if why is not None:
         pytest.fail(
             f"the VM was starved, not the controller at fault: {why} (counted from the "

@@ -183,7 +183,7 @@ def test_gnss_ramp_stopped_sensors_and_brake_on_a_real_bus(
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(daemon.lines)
     assert daemon_rc == 0, log
-    assert_not_starved(log)
+    assert_not_starved(log, counters_are_the_cars=True)
 
     codec = Codec()
     ids = {name: codec.spec(name).frame_id for name in codec_names()}

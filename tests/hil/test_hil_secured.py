@@ -100,7 +100,9 @@ def attacked_drive(
     finally:
         kill_leftovers(daemon, attacker, vehicle)
     assert daemon_rc == 0, "".join(daemon.lines)
-    assert_not_starved("".join(daemon.lines))
+    # Forged and replayed frames are dropped before their counters are looked at (mac,
+    # freshness); on the classic bus the spoofer breaks the genuine frames' counters on purpose.
+    assert_not_starved("".join(daemon.lines), counters_are_the_cars=secured)
     entries = [e for e in read_journal(journal) if isinstance(e, TickEntry)]
     return entries, read_truth(truth_csv), daemon, vehicle, attacker, attack_at
 
