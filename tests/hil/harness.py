@@ -322,10 +322,11 @@ STARVED_SHARE = 0.01
 """A daemon that skipped more than this share of its deadlines was starved by its machine."""
 
 
-def starvation(log: str) -> str | None:
+def starvation(log: str, *, counters_are_the_cars: bool = False) -> str | None:
     """Why the daemon's own records say the VM starved it, or None: deadlines it skipped
-    (overruns, from its "stopped after N ticks, M overruns" lines) beyond STARVED_SHARE, or a
-    LOOP_OVERRUN fault."""
+    (overruns, from its "stopped after N ticks, M overruns" lines) beyond STARVED_SHARE, a
+    LOOP_OVERRUN fault, or (``counters_are_the_cars``: no one but the car breaks alive counters
+    in this drive) frames the bus lost or reordered (:func:`lost_frames`)."""
     counts = [(int(t), int(o)) for t, o in re.findall(r"after (\d+) ticks, (\d+) overruns", log)]
     ticks, overruns = sum(t for t, _ in counts), sum(o for _, o in counts)
     reasons = []
@@ -333,6 +334,9 @@ def starvation(log: str) -> str | None:
         reasons.append(f"the daemon skipped {overruns} of {ticks + overruns} deadlines")
     if "loop_overrun" in log:
         reasons.append("a tick started so late that LOOP_OVERRUN latched")
+    lost = lost_frames(log) if counters_are_the_cars else None
+    if lost is not None:
+        reasons.append(lost)
     return "; ".join(reasons) or None
 
 
@@ -340,15 +344,10 @@ def lost_frames(log: str) -> str | None:
     """Why the daemon's verdict counts say the VM's bus lost or reordered the car's frames, or
     None: any frame dropped for a broken alive counter (its "received frames by verdict:" line).
 
-    The car steps every message's counter, and a quiet VM's vcan delivers each of its frames, in
-    order. A VM starved by a loaded host did not, in two drives with one CPU burner beside it:
-    in the sensor-fault drive a wheel frame came out behind the next one (its kernel timestamp
-    19 ms earlier: a vCPU the host had taken held it back), which cost three frames of each wheel
-    message at once and faulted the car; in the secured replay the daemon accounted for only 365
-    of 500 replayed frames of one message, dropped 235 genuine frames for their counters (jumps
-    of 2-4: frames missing), and faulted on a stale powertrain.
-    Judge only drives in which no one else breaks counters (a classic spoofer does, on
-    purpose)."""
+    The car steps every message's counter and a quiet VM's vcan delivers its frames in order;
+    a starved VM lost some and delivered others late (docs/vcan-vm.md, the loaded run of
+    2026-12-22). Meaningful only in drives in which no one else breaks counters (a classic
+    spoofer does, on purpose)."""
     counted = re.findall(r"received frames by verdict: .*?\bcounter=(\d+)", log)
     dropped = sum(int(n) for n in counted)
     if dropped == 0:
@@ -363,14 +362,12 @@ def assert_not_starved(log: str, *, counters_are_the_cars: bool = False) -> None
     """Fail first, and say so, when the VM did not give the daemon its deadlines: the drive's
     tracking, envelope and frame timing cannot be judged then (a loaded host starves the
     emulated CPU), and an error about them would blame the controller.
-    ``counters_are_the_cars``: no one but the car breaks alive counters in this drive, so a
-    counter drop means the VM's bus lost or reordered frames (:func:`lost_frames`)."""
-    reasons = [starvation(log), lost_frames(log) if counters_are_the_cars else None]
-    why = "; ".join(r for r in reasons if r is not None) or None
+    ``counters_are_the_cars``: see :func:`starvation`."""
+    why = starvation(log, counters_are_the_cars=counters_are_the_cars)
     if why is not None:
         pytest.fail(
             f"the VM was starved, not the controller at fault: {why} (counted from the "
-            f"daemon's own loop records); run the vcan suite on a less loaded host\n{log}"
+            f"daemon's own records); run the vcan suite on a less loaded host\n{log}"
         )
 
 
