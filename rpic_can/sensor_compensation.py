@@ -19,9 +19,11 @@ model is widened by what an honest sensor of its kind can be off by:
   wheels are valid and the car is above ``min_speed_mps`` (under braking no wheel rolls free),
   against the fused speed. ``k`` is fitted only once ``x`` has varied, and bounded to
   ``[0, slip_per_knm]``.
-  ``s`` moves toward the fit by at most ``calibration_rate_per_min`` (``k``, per kN·m, by at
-  most five times that) and stays within ``1 ± calibration_range``. Nothing is learnt while
-  the car accelerates or brakes harder than 0.5 m/s² (the fused speed lags then).
+  ``s`` moves toward the fit by at most ``calibration_rate_per_min`` of the time driven (the
+  allowance of ticks that learn nothing carries over, up to ``RATE_CARRY_S`` of it; ``k``,
+  per kN·m, by at most ``SLIP_RATE_FACTOR`` times the rate per tick) and stays within
+  ``1 ± calibration_range``. Nothing is learnt while the car accelerates or brakes harder
+  than ``MAX_FIT_ACCEL_MPS2`` (the fused speed lags then).
   Under braking a driven wheel uses its own ``k`` and a free-rolling wheel the *smallest*
   driven wheel's, so a lying wheel bends only its own reading. (One shared fit let a biased
   wheel raise ``k`` for every wheel: +1.3 m/s of fused error while a van braked. Widening the
@@ -31,7 +33,8 @@ model is widened by what an honest sensor of its kind can be off by:
   at 3 m/s².)
 * **Honest tolerance.** Until a wheel's error is learnt, its standard deviation is widened by
   its measured relative disagreement with the fused speed (a slow mean of error² − noise² over
-  ``disagreement_time_s``) times the speed, capped at ``tyre_tolerance``: a wheel that is
+  ``disagreement_time_s``, shrinking ``SHRINK_FACTOR`` times faster than it grows, so that a
+  learnt tyre is not left widened) times the speed, capped at ``tyre_tolerance``: a wheel that is
   honestly off by up to that much is kept, with a weight that shrinks as it is off.
 * **GNSS latency.** A GNSS speed describes the car ``gnss_latency_s`` ago (the receiver's
   datasheet figure): it is carried forward by that latency times the car's measured
@@ -169,11 +172,22 @@ class WheelCalibration:
     """Spread of the slipping torque (std, kN·m) the fit needs before it says anything about
     slip."""
 
-    MAX_FIT_ACCEL_MPS2 = 0.5
+    MAX_FIT_ACCEL_MPS2 = 1.5
     """Above this |acceleration| the fit learns nothing, m/s² (see :meth:`update`)."""
 
     SLIP_RATE_FACTOR = 5.0
     """The slip coefficient's rate bound (per kN·m) as a multiple of the scale's."""
+
+    SHRINK_FACTOR = 3.0
+    """A wheel's measured disagreement shrinks this many times faster than it grows (over
+    ``disagreement_time_s`` / this): a tyre the calibration has learnt is not left widened
+    for a minute (widened, the paper's rule trusted it on 50 % of ticks instead of 70 %),
+    while a liar still widens its own tolerance only over ``disagreement_time_s``."""
+
+    RATE_CARRY_S = 30.0
+    """The scale's rate bound holds over time driven, not over the ticks that learn: the
+    allowance of a tick on which a wheel learns nothing (accelerating, braking, not trusted)
+    carries over, up to this many seconds of it (s)."""
 
     def __init__(self, config: CompensationConfig, wheels: tuple[str, ...]) -> None:
         unknown = [w for w in wheels if w not in WHEEL_POSITIONS]
@@ -195,6 +209,8 @@ class WheelCalibration:
         self.slip_per_knm = [0.0] * n
         self.learnt_s = [0.0] * n
         self._disagreement_sq = [0.0] * n
+        # Unused rate allowance of each scale (relative), at most RATE_CARRY_S of it.
+        self._allowance = [0.0] * n
         # Forgetting sums of the fit ratio = s (1 + k x): weight, x, ratio, x², x·ratio.
         self._sums = [[0.0] * 5 for _ in range(n)]
 
@@ -297,33 +313,39 @@ class WheelCalibration:
             dt_s: the tick, s (> 0).
             accel_mps2: the car's measured acceleration, m/s²: above ``MAX_FIT_ACCEL_MPS2``
                 the fit learns nothing (the fused speed lags then, through the GNSS's hold
-                and latency, and every scale would follow it together — +0.07 % in a 40 s
-                manoeuvre, and the fused speed with them).
+                and latency; with no gate every scale followed it together, +0.07 % in a
+                40 s manoeuvre, and the fused speed with them; with a gate at 0.5 m/s² a van
+                learnt its tyres and slip on a fifth of a drive, docs/fusion.md).
         """
         c = self.config
         if not (math.isfinite(fused_mps) and fused_mps >= max(c.min_speed_mps, 1e-3)):
             return
         share_m = min(1.0, dt_s / c.disagreement_time_s)
+        share_down = min(1.0, self.SHRINK_FACTOR * share_m)
         keep = 1.0 - min(1.0, dt_s / c.fit_time_s)
-        max_step = c.calibration_rate_per_min / 60.0 * dt_s
+        rate_step = c.calibration_rate_per_min / 60.0 * dt_s
+        carry = c.calibration_rate_per_min / 60.0 * self.RATE_CARRY_S
         valid = sum(1 for speed in speeds_mps if math.isfinite(speed))
         corrections = self.corrections(torque_nm)  # before any wheel's fit moves its own
         steady = abs(accel_mps2) <= self.MAX_FIT_ACCEL_MPS2
         for i, speed in enumerate(speeds_mps):
             if not math.isfinite(speed):
                 continue
+            self._allowance[i] = min(self._allowance[i] + rate_step, carry)
             error = speed / (corrections[i] * fused_mps) - 1.0
             noise = noise_std_mps[i] / fused_mps
             # The mean of (error² − noise²): an honest wheel's mean is ≈ 0 (clipping each
             # term at 0 first would leave 0.48 noise² and widen every honest wheel by 22 %).
             excess = error * error - noise * noise
-            self._disagreement_sq[i] += share_m * (excess - self._disagreement_sq[i])
+            d = self._disagreement_sq[i]
+            share = share_m if excess > d else share_down
+            self._disagreement_sq[i] = d + share * (excess - d)
             if trusted[i] and torque_nm >= 0.0 and valid >= 3 and steady:
                 x = self._drive_share[i] * torque_nm / 1000.0
-                self._fit(i, x, speed / fused_mps, keep, max_step)
+                self._fit(i, x, speed / fused_mps, keep, rate_step)
                 self.learnt_s[i] += dt_s
 
-    def _fit(self, i: int, x: float, ratio: float, keep: float, max_step: float) -> None:
+    def _fit(self, i: int, x: float, ratio: float, keep: float, rate_step: float) -> None:
         """One trusted driving tick of wheel ``i``: ``ratio = s (1 + k x)`` (its ratio to the
         fused speed) by least squares with forgetting (``x`` its slipping torque, kN·m); the
         slope ``s k`` only where ``x`` has varied by more than :attr:`SLIP_MIN_KNM`; ``s``
@@ -339,13 +361,16 @@ class WheelCalibration:
         if varied:
             slope = (w * sxy - sx * sy) / det
         intercept = (sy - slope * sx) / w
-        step = min(max(intercept - self.scales[i], -max_step), max_step)
+        allowance = self._allowance[i]
+        step = min(max(intercept - self.scales[i], -allowance), allowance)
         low, high = 1.0 - c.calibration_range, 1.0 + c.calibration_range
-        self.scales[i] = min(max(self.scales[i] + step, low), high)
+        before = self.scales[i]
+        self.scales[i] = min(max(before + step, low), high)
+        self._allowance[i] = allowance - abs(self.scales[i] - before)
         if varied:
             # Rate-bounded too: SLIP_RATE_FACTOR × the scale's rate, per kN·m (the slip is a
             # smaller correction than a tyre at ordinary torques, and changes with the road).
             k = self.slip_per_knm[i]
             target = min(max(slope / self.scales[i], 0.0), c.slip_per_knm)
-            k_step = self.SLIP_RATE_FACTOR * max_step
+            k_step = self.SLIP_RATE_FACTOR * rate_step
             self.slip_per_knm[i] = k + min(max(target - k, -k_step), k_step)

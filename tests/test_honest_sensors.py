@@ -30,7 +30,7 @@ FROM_S = 2.0  # the first ticks: the messages debounce, nothing is fused yet
 
 @functools.cache
 def _run(
-    cause: str, compensation: bool, attack: SensorAttack | None = None
+    cause: str, compensation: bool, attack: SensorAttack | None = None, seed: int = 3
 ) -> tuple[SimulatedTick, ...]:
     car = get_car("nominal")
     config = honest_config(cause, car, compensation=compensation)
@@ -40,7 +40,7 @@ def _run(
             config,
             drive.script,
             drive.duration_s,
-            seed=3,
+            seed=seed,
             controller=make_controller(config),
             attacks=(attack,) if attack is not None else (),
         )
@@ -78,20 +78,8 @@ def _fused_p99(rows: tuple[SimulatedTick, ...]) -> float:
 
 CAUSES = ["tyres", "curves", "slip", "gnss-latency", "tunnel", "all"]
 
-_ALL_P99 = pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "issue 15, not met by a hair: with every imperfection at once the fused p99 on this "
-        "drive (seed 3) is 0.201 m/s; the wheels' scales and slip are learnt only while "
-        "|a| <= 0.5 m/s² (harder, the fused speed lags and every scale followed it), so the "
-        "2 % tyres and the slip are still being learnt in the 100 s"
-    ),
-)
 
-
-@pytest.mark.parametrize(
-    "cause", [pytest.param(c, marks=_ALL_P99) if c == "all" else c for c in CAUSES]
-)
+@pytest.mark.parametrize("cause", CAUSES)
 def test_with_honest_sensors_the_fused_speed_stays_true(cause: str) -> None:
     assert _fused_p99(_run(cause, True)) <= FUSED_P99_MAX_MPS
 
@@ -147,38 +135,54 @@ def test_a_gnss_outage_does_not_fault_the_car() -> None:
     assert {r.result.fault.name for r in rows} == {"NONE"}
 
 
-_COLD_TYRES = pytest.mark.xfail(
+_COLD_FL = pytest.mark.xfail(
     strict=True,
     reason=(
-        "issue 15, not met: 30 s after a cold start the 2 % tyres of FL and RR are only partly "
-        "learnt, so a liar on a wheel is a third disagreeing sensor where M = 2: on RL the "
-        "fused p99 after it is 0.28 m/s; on FL (whose own tyre error the lie partly cancels) "
-        "detection takes seconds. With the calibration kept from an earlier drive "
-        "(compensation.state_path) both hold: see below."
+        "issue 15, not met on a cold start for FL: the liar is out within 0.5 s on every seed, "
+        "but FL's own tyre is 2 % large (the lie partly cancels it) and, 30 s after a cold "
+        "start, RR's 2 % tyre is still being learnt: in the first seconds of the lie FL, RR "
+        "and the GNSS agree where M = 2, and the fused p99 after the lie is 0.18-0.25 m/s "
+        "over seeds 1-8 (0.245 on seed 1). With the calibration kept from an earlier drive "
+        "(compensation.state_path) it holds: see below."
     ),
 )
 
+ATTACK_SEEDS = (1, 2, 3, 4)
+"""The cold-start attack is judged on several seeds: on one, a p99 near its bound passes or
+fails by the noise's luck."""
+LIE_FROM_S = 30.0
+"""When the 1 m/s liar starts: braking from 27 to 15 m/s, slip and latency at their largest."""
 
-@pytest.mark.parametrize(
-    "sensor",
-    [pytest.param("FL", marks=_COLD_TYRES), pytest.param("RL", marks=_COLD_TYRES), "GNSS"],
-)
+
+def _cold_liar(sensor: str, seed: int) -> tuple[SimulatedTick, ...]:
+    """The all-at-once drive from a cold start, ``sensor`` lying by +1 m/s from LIE_FROM_S."""
+    return _run("all", True, SensorAttack(sensor, "bias", 1.0, LIE_FROM_S), seed)
+
+
+@pytest.mark.parametrize("sensor", ["FL", "RL", "GNSS"])
 def test_a_1_mps_bias_is_still_excluded_within_a_second_among_honest_sensors(sensor: str) -> None:
     """With every honest imperfection on, a 1 m/s bias that starts at 30 s (while braking from
     27 to 15 m/s, slip and latency at their largest) is detected within 1 s — excluded on 90 %
     of the ticks of a 0.5 s window (the paper's rule leaves honest sensors out of a third of
-    the ticks, so "the first tick it is left out" would be ≈ 0 for anything) — and the liar
-    gains nothing: the fused speed stays within the honest bound (0.2 m/s at p99) after it.
+    the ticks, so "the first tick it is left out" would be ≈ 0 for anything) — on each of
+    ``ATTACK_SEEDS``, from a cold start."""
+    for seed in ATTACK_SEEDS:
+        rows = _cold_liar(sensor, seed)
+        index = rows[0].result.sensors.index(sensor)
+        assert _detected_s(rows, index, LIE_FROM_S) <= 1.0, seed
+
+
+@pytest.mark.parametrize("sensor", [pytest.param("FL", marks=_COLD_FL), "RL", "GNSS"])
+def test_a_1_mps_liar_among_honest_sensors_gains_nothing(sensor: str) -> None:
+    """The same liar gains nothing: the fused speed stays within the honest bound (0.2 m/s at
+    p99) after it starts, on each of ``ATTACK_SEEDS``.
 
     (FL is also the wheel whose tyre is 2 % large: a liar there can widen its own tolerance to
     the 2 % cap over ``disagreement_time_s`` and is then trusted on some ticks, with a small
     weight; what it can move the fused speed by is what this bounds.)"""
-    start = 30.0
-    rows = _run("all", True, SensorAttack(sensor, "bias", 1.0, start))
-    index = rows[0].result.sensors.index(sensor)
-    assert _detected_s(rows, index, start) <= 1.0
-    after = tuple(r for r in rows if r.result.time_s >= start)
-    assert _fused_p99(after) <= FUSED_P99_MAX_MPS
+    for seed in ATTACK_SEEDS:
+        after = tuple(r for r in _cold_liar(sensor, seed) if r.result.time_s >= LIE_FROM_S)
+        assert _fused_p99(after) <= FUSED_P99_MAX_MPS, seed
 
 
 @functools.lru_cache(maxsize=1)
@@ -197,22 +201,23 @@ def _learnt_on_an_earlier_drive() -> tuple[tuple[str, object], ...]:
 def test_with_the_calibration_kept_from_an_earlier_drive_a_liar_gains_nothing(
     sensor: str,
 ) -> None:
-    """The cold-start gap above closes once the tyres are learnt: starting from the
+    """The cold-start gap above (on FL) closes once the tyres are learnt: starting from the
     calibration of one earlier drive, a 1 m/s bias on a wheel is excluded within 1 s and the
     fused speed stays within 0.2 m/s at p99 after it."""
     car = get_car("nominal")
     config = honest_config("all", car)
     drive = honest_drive("all", car)
-    start = 30.0
-    rows = simulate(
-        config,
-        drive.script,
-        drive.duration_s,
-        seed=3,
-        attacks=(SensorAttack(sensor, "bias", 1.0, start),),
-        calibration=dict(_learnt_on_an_earlier_drive()),
+    rows = tuple(
+        simulate(
+            config,
+            drive.script,
+            drive.duration_s,
+            seed=3,
+            attacks=(SensorAttack(sensor, "bias", 1.0, LIE_FROM_S),),
+            calibration=dict(_learnt_on_an_earlier_drive()),
+        )
     )
     index = rows[0].result.sensors.index(sensor)
-    assert _detected_s(rows, index, start) <= 1.0
-    after = tuple(r for r in rows if r.result.time_s >= start)
+    assert _detected_s(rows, index, LIE_FROM_S) <= 1.0
+    after = tuple(r for r in rows if r.result.time_s >= LIE_FROM_S)
     assert _fused_p99(after) <= FUSED_P99_MAX_MPS

@@ -90,6 +90,46 @@ def test_a_large_tyre_is_learnt_no_faster_than_the_rate_bound_and_then_exactly()
     assert cal.scales[0] == pytest.approx(1.0 / 1.02, rel=1e-4)
 
 
+def test_the_rate_bound_holds_over_the_time_driven_not_over_the_ticks_that_learn() -> None:
+    """A wheel trusted on every other second (the paper's rule leaves honest sensors out of
+    a third of the ticks; a hill or a hard acceleration stops the learning) still learns at
+    the rate bound of the time driven: the allowance of the ticks it learns nothing on
+    carries over, but no more than RATE_CARRY_S of it."""
+    config = CompensationConfig(calibration_rate_per_min=0.005)
+    cal = WheelCalibration(config, WHEELS)
+    tyre = (0.02, 0.0, 0.0, 0.0)
+    for _ in range(60):  # 2 minutes driven, 1 minute of it learning
+        _drive(cal, 1.0, tyre=tyre)
+        _drive(cal, 1.0, tyre=tyre, trusted=(False, True, True, True))
+    assert cal.learnt_s[0] == pytest.approx(60.0)
+    # The bound of every second driven but the last (its allowance is still carried): not
+    # the 0.5 % of one minute learnt.
+    assert 1.0 - cal.scales[0] == pytest.approx(0.005 / 60.0 * 119.0, rel=1e-6)
+    # The carry is bounded: after 2 minutes of learning nothing, one second of learning
+    # moves the scale by RATE_CARRY_S + 1 s of the bound (less the first tick's, which the
+    # full carry had no room for).
+    cal = WheelCalibration(config, WHEELS)
+    _drive(cal, 120.0, tyre=tyre, trusted=(False, True, True, True))
+    _drive(cal, 1.0, tyre=tyre)
+    carried = 0.005 / 60.0 * (WheelCalibration.RATE_CARRY_S + 1.0 - TICK_S)
+    assert 1.0 - cal.scales[0] == pytest.approx(carried, rel=1e-6)
+
+
+def test_a_wheels_tolerance_shrinks_faster_than_it_grows() -> None:
+    """Once a wheel agrees again (its tyre learnt), its widening goes within seconds rather
+    than a minute; it grows back only over disagreement_time_s (a liar's slack)."""
+    config = CompensationConfig(disagreement_time_s=30.0)
+    cal = WheelCalibration(config, WHEELS)
+    untrusted = (False, True, True, True)
+    _drive(cal, 300.0, tyre=(0.01, 0.0, 0.0, 0.0), trusted=untrusted)
+    assert cal.tolerance(0) == pytest.approx(0.01 / 1.01, rel=1e-3)
+    _drive(cal, 30.0, trusted=untrusted)  # agrees again: 30 s is 3 of its time constants
+    assert cal.tolerance(0) < 0.01 * math.exp(-1.5) * 1.05  # not the ≈ e^-0.5 of 30 s
+    _drive(cal, 300.0, trusted=untrusted)
+    _drive(cal, 10.0, tyre=(0.01, 0.0, 0.0, 0.0), trusted=untrusted)  # grows over 30 s
+    assert cal.tolerance(0) == pytest.approx(0.0099 * math.sqrt(1 - math.exp(-1 / 3)), rel=0.02)
+
+
 def test_the_scale_never_leaves_its_range_whatever_the_wheel_says() -> None:
     cal = WheelCalibration(CompensationConfig(calibration_range=0.03), WHEELS)
     _drive(cal, 1200.0, tyre=(0.2, -0.2, 0.0, 0.0))  # a liar 20 % off, trusted all along
@@ -125,14 +165,17 @@ def test_at_one_torque_slip_is_not_told_from_the_tyre() -> None:
 
 
 def test_nothing_is_learnt_while_the_car_accelerates_or_brakes_hard() -> None:
-    """Above 0.5 m/s² the fused speed lags (the GNSS's hold and latency): fitting every wheel
+    """Above 1.5 m/s² the fused speed lags (the GNSS's hold and latency): fitting every wheel
     against it then moved all the scales together, and the fused speed with them."""
+    gate = WheelCalibration.MAX_FIT_ACCEL_MPS2
+    assert gate == 1.5
     cal = WheelCalibration(CompensationConfig(calibration_rate_per_min=0.1), WHEELS)
-    for accel in (1.5, -2.0):
-        for _ in range(6000):
+    for accel in (1.6, -1.6, 2.5, -3.0):
+        for _ in range(1500):
             cal.update([20.2] * 4, [0.0] * 4, 20.0, [True] * 4, 0.0, TICK_S, accel)
     assert cal.scales == [1.0] * 4
-    cal.update([20.2] * 4, [0.0] * 4, 20.0, [True] * 4, 0.0, TICK_S, 0.3)
+    assert cal.learnt_s == [0.0] * 4
+    cal.update([20.2] * 4, [0.0] * 4, 20.0, [True] * 4, 0.0, TICK_S, 1.4)
     assert cal.scales[0] > 1.0
 
 
