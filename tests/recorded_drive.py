@@ -117,7 +117,6 @@ def recorded_drive() -> Drive:
 
     original_tick = service.cruise.tick
     current = [0]
-    origin = [0.0]  # the car's clock starts with its thread
     stall_tick: list[int] = []
     left_engaged: list[int] = []  # the overrun fault, as the loop recorded it
     reengaged: list[int] = []
@@ -127,7 +126,12 @@ def recorded_drive() -> Drive:
     def tick(snapshot: Any) -> TickResult:
         result = original_tick(snapshot)
         current[0] = result.tick
-        t_s = snapshot.time_s - origin[0]
+        # The car's own clock, which its driver events follow. (Time since the car's thread
+        # was created is not it: in a fresh clone's CI run each engagement came 0.8-1.0 s
+        # later against the stall than on a quiet run, the car's clock that far behind, and
+        # the drive had 297 engaged ticks, 294 in a run beside a benchmark, where a quiet run
+        # has 443-451.)
+        t_s = ecu.time_s
         if not stall_tick and t_s >= STALL_AT_S:
             stall_tick.append(result.tick)
             timeline.append(f"stall at tick {result.tick}, {t_s:.2f} s")
@@ -159,7 +163,6 @@ def recorded_drive() -> Drive:
     service_bus.send = send  # type: ignore[method-assign]
 
     ecu = VehicleEcu(SCRIPT, attacks=ATTACKS, seed=1)
-    origin[0] = time.monotonic()
     try:
         with realtime_in_background(ecu, ecu_bus, DURATION_S + 5.0):
             service.run(DURATION_S)

@@ -81,7 +81,15 @@ def test_the_drive_covers_engagement_attack_overrun_bus_fault_and_brake(drive: D
     ticks = replay_journal(read_journal(drive.journal_files)).run()
     states = [t.state for t in ticks]
     engaged = [i for i, s in enumerate(states) if s is GateState.ENGAGED]
-    assert len(engaged) > 300
+    # What the loop recorded, for a failure to say why (it said why the drive once had only
+    # 294-297 engaged ticks: its faults were placed by another clock than the car's; see
+    # tests/recorded_drive.py).
+    changes = [
+        f"k={t.k} {t.state.name} {t.fault.name}"
+        for i, t in enumerate(ticks)
+        if i == 0 or (t.state, t.fault) != (ticks[i - 1].state, ticks[i - 1].fault)
+    ]
+    assert len(engaged) > 300, (drive.ticks, drive.overruns, changes)
     assert ticks[drive.stall_tick + 1].fault is FaultCode.LOOP_OVERRUN
     assert ticks[drive.stall_tick + 1].forced == ("loop_overrun@before",)
     bus_fault = [i for i, t in enumerate(ticks) if "bus_fault@after" in t.forced]
