@@ -261,6 +261,7 @@ class CruiseControl:
         self._max_age_s = config.fusion.max_age_compensation_s
         self.calibration = WheelCalibration(config.compensation, self._wheels)
         self._period_ticks = config.loop.ticks_per_control
+        self._tick_s = config.loop.tick_s
         self._period_s = config.loop.control_period_s
         self.controller: CruiseController = (
             controller if controller is not None else make_controller(config)
@@ -290,6 +291,7 @@ class CruiseControl:
         self._measured_accel_mps2 = math.nan
         self._reference_from_mps = math.nan
         self._reference_ticks = 0
+        self._reference_span_ticks = self._period_ticks  # ticks from _reference_from to its end
         self._reference_lag_s = 0.0  # the powertrain delay the reference follows through, s
         self._alpha = config.design.alpha_fallback
         self._alpha_bound: float | None = None
@@ -410,6 +412,20 @@ class CruiseControl:
                 self._reference_lag_s,
             )
             self._reference_from_mps = math.nan
+            if math.isfinite(set_speed):
+                # Engaged between two period ends: the reference moves from now to the next
+                # one, tick by tick, so that the first plan starts from where it is then.
+                # (Held at the engagement speed until then, it fell up to a period behind a
+                # car handed over at the driver's acceleration, 0.24 m/s at 2.4 m/s², and
+                # stayed that far behind: the plan saturated to catch up, the governor held
+                # the reference, and it ran 1.1 m/s behind the car after an override.)
+                span = self._period_ticks - (self._tick + 1) % self._period_ticks
+                self._reference_from_mps = self.reference.speed_mps
+                self.reference.advance(
+                    set_speed, span * self._tick_s, self._reference_limits, self._reference_lag_s
+                )
+                self._reference_ticks = 0
+                self._reference_span_ticks = span
             self._held_nm = applied if math.isfinite(applied) else 0.0
             self._ramp_ticks = 0
             self.controller.engage(start, self._held_nm)
@@ -642,6 +658,7 @@ class CruiseControl:
             and (plan.saturated * heading > 0.0 or plan.saturated * self.reference.accel_mps2 > 0.0)
         )
         self._reference_from_mps = self.reference.speed_mps
+        self._reference_span_ticks = self._period_ticks
         if self._governed:
             self.governed_periods += 1
         else:
@@ -665,7 +682,7 @@ class CruiseControl:
         """
         if not math.isfinite(self._reference_from_mps) or self.gate.state is not GateState.ENGAGED:
             return self.reference.speed_mps
-        share = min(self._reference_ticks / self._period_ticks, 1.0)
+        share = min(self._reference_ticks / self._reference_span_ticks, 1.0)
         self._reference_ticks += 1
         end = self.reference.speed_mps
         return self._reference_from_mps + share * (end - self._reference_from_mps)

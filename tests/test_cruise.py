@@ -312,3 +312,33 @@ def test_a_late_frame_is_carried_forward_by_the_cars_acceleration() -> None:
     assert speeds[4] == pytest.approx(10.0 + 1.8 * on.fusion.max_age_compensation_s)  # capped
     off = ServiceConfig.model_validate({"fusion": {"max_age_compensation_s": 0.0}})
     assert fused_speeds(off, {"FL": 0.07}) == pytest.approx([10.0] * 5)
+
+
+def test_engaged_between_period_ends_the_reference_keeps_pace_with_the_car() -> None:
+    """Handed back by the accelerator at ≈ 2.4 m/s² between two control periods, the reference
+    moves with the car from the engagement tick to the first plan, tick by tick. (Held at the
+    engagement speed until the next period end, it fell up to a period behind — 0.24 m/s at
+    that acceleration — and stayed behind: the plan saturated to catch up, the reference
+    governor held it, and the car ran 1.1 m/s ahead of it.)"""
+    script = DriverScript(
+        initial_speed_mps=5.0,
+        events=(
+            DriverEvent(0.5, driver_speed_mps=12.0),
+            DriverEvent(5.0, engage=True, set_speed_mps=18.0),
+            DriverEvent(20.0, accel_s=3.0),
+        ),
+    )
+    rows = run(32.0, script=script)
+    engaged = [r.result.state is GateState.ENGAGED for r in rows]
+    release = max(i for i in range(1, len(rows)) if engaged[i] and not engaged[i - 1])
+    first_plan = next(i for i in range(release + 1, len(rows)) if rows[i].result.designed)
+    assert first_plan - release >= 3  # engaged between two period ends: the case in question
+    v = np.array([r.true_speed_mps for r in rows])
+    accel = (v[release] - v[release - 50]) / (50 * TICK)
+    assert accel > 2.0  # handed over at the driver's acceleration
+    ref = np.array([r.result.reference_mps for r in rows])
+    # Until the first plan the reference rises with the car, not flat, ...
+    rise = ref[first_plan - 1] - ref[release]
+    assert rise == pytest.approx(v[first_plan - 1] - v[release], rel=0.2), rise
+    # ... and the car stays on it through the return to the set speed.
+    assert np.abs(errors(rows[release:])).max() <= 0.15
