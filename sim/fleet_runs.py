@@ -33,6 +33,7 @@ __all__ = [
     "median",
     "ride_trace",
     "run_on_car",
+    "simulate_on_car",
     "worst",
 ]
 
@@ -112,6 +113,19 @@ def run_on_car(
     base: ServiceConfig | None = None,
 ) -> FleetRun:
     """Simulate ``drive`` on ``car`` with the named controller and judge it."""
+    return simulate_on_car(controller, car, drive, attack=attack, seed=seed, base=base)[0]
+
+
+def simulate_on_car(
+    controller: str,
+    car: Car,
+    drive: Drive,
+    *,
+    attack: tuple[str, SensorAttack] | None = None,
+    seed: int = 0,
+    base: ServiceConfig | None = None,
+) -> tuple[FleetRun, list[SimulatedTick], ServiceConfig]:
+    """:func:`run_on_car`, with the simulated ticks and the run's configuration."""
     from sim.fleet import fleet_config
 
     config = fleet_config(car, base)
@@ -124,7 +138,7 @@ def run_on_car(
     designed = [r.result for r in rows if r.result.designed]
     governed = sum(1 for r in designed if r.governed)
     faults = tuple(sorted({r.result.fault.name for r in rows if r.result.fault.name != "NONE"}))
-    return FleetRun(
+    run = FleetRun(
         controller=controller,
         car=car.name,
         drive=drive.name,
@@ -133,6 +147,7 @@ def run_on_car(
         governed_share=governed / len(designed) if designed else math.nan,
         faults=faults,
     )
+    return run, rows, config
 
 
 def worst(values: list[float]) -> float:
