@@ -37,6 +37,7 @@ from rpic_can.powertrain_lag import LagEstimator
 from rpic_can.safety import FaultCode
 
 __all__ = [
+    "CONVERGENCE_DELAY_SHARE",
     "ENVELOPE_MARGIN_MPS2",
     "LEAD_TIME_S",
     "VehicleControlSettings",
@@ -46,6 +47,15 @@ __all__ = [
 
 ENVELOPE_MARGIN_MPS2 = 0.1
 """How far inside the acceleration envelope the desired trajectory's steps stay, m/s²."""
+
+CONVERGENCE_DELAY_SHARE = 0.5
+"""The share of the identified powertrain delay (lag + dead time) over which the desired
+trajectory leaves the speed error as it is before closing it at α. Asked to close it from the
+next period, the plan pushes hard on steps the car cannot reach through its delay: a noise of
+0.05 m/s at a crest's onset became 400 N·m more torque on a van with 0.75 s of delay and
+1000 N·m/s, and a 0.49 m/s overshoot of the crest. Measured on the fleet benchmark's 52 runs
+(shares 0, 0.3, 0.5, 0.7, 1.0): worst settled error 0.505, 0.438, 0.342, 0.366, 0.624 m/s;
+on 52 runs with other seeds 0.446 → 0.327 at 0.5 (docs/controller.md)."""
 
 LEAD_TIME_S = 0.5
 """Time scale against which the powertrain's delay (lag + dead time) shares the rate limit, s:
@@ -109,15 +119,21 @@ def desired_speeds(
     period_s: float,
     accel_max_mps2: float,
     decel_max_mps2: float,
+    delay_periods: float = 0.0,
 ) -> npt.NDArray[np.float64]:
-    """``s(1..N)`` with ``s(m) = r(m) + α^m (v̂ − r(0))``, each step within the envelope.
+    """``s(1..N)`` with ``s(m) = r(m) + α^max(m − D, 0) (v̂ − r(0))``, each step within the
+    envelope.
 
-    ``reference_mps`` is ``r(0..N)``. A step of ``s`` never exceeds ``(accel_max − margin) ·
-    period`` up or ``(decel_max − margin) · period`` down (margin: ``ENVELOPE_MARGIN_MPS2``),
-    so a large error is closed at the comfort limits, not faster.
+    ``reference_mps`` is ``r(0..N)``; ``D = delay_periods`` (≥ 0) is how many periods the
+    error is left as it is before it converges at ``α`` (the car cannot answer sooner). A step
+    of ``s`` never exceeds ``(accel_max − margin) · period`` up or ``(decel_max − margin) ·
+    period`` down (margin: ``ENVELOPE_MARGIN_MPS2``), so a large error is closed at the comfort
+    limits, not faster.
     """
+    if not (math.isfinite(delay_periods) and delay_periods >= 0.0):
+        raise ValueError(f"delay_periods: must be finite and >= 0, got {delay_periods}")
     ref = np.asarray(reference_mps, dtype=np.float64)
-    powers = alpha ** np.arange(ref.size, dtype=np.float64)
+    powers = alpha ** np.maximum(np.arange(ref.size, dtype=np.float64) - delay_periods, 0.0)
     raw = ref + powers * (speed_mps - ref[0])
     # The plan keeps ENVELOPE_MARGIN_MPS2 inside the envelope: the car tracks the plan with a
     # small overshoot of its acceleration (0.05–0.1 m/s² in the HIL VM), which must stay inside.
@@ -266,6 +282,7 @@ class VehicleCruiseController:
         if not est.converged:
             status = ControlStatus.CONSERVATIVE
         lag = self.lag.estimate()
+        delay_s = lag.time_constant_s + lag.dead_time_s
         desired = desired_speeds(
             est.speed_mps,
             period.alpha,
@@ -273,6 +290,7 @@ class VehicleCruiseController:
             self.period_s,
             period.accel_max_mps2,
             period.decel_max_mps2,
+            CONVERGENCE_DELAY_SHARE * delay_s / self.period_s if math.isfinite(delay_s) else 0.0,
         )
         warm = None
         if self.last_plan is not None:

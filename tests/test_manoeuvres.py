@@ -96,11 +96,11 @@ def test_manoeuvre(manoeuvre: str, car: str, attack: str | None) -> None:
 # Handed back by the driver's accelerator at a0 (2.4 m/s² on the nominal car, 4.4 on the 900 kg
 # one), no controller within the 2.5 m/s³ jerk limit gets the first 0.5 s mean inside +2.1 m/s²:
 # descending at the limit from the first tick, with no powertrain delay, it is a0 − 0.63.
-# Measured after the release: 0.5 s means up to 2.24 (nominal), 2.60 (1300 kg), 3.55 (900 kg).
+# Measured after the release: 0.5 s means up to 2.25 (nominal), 2.61 (1300 kg), 3.55 (900 kg).
 @pytest.mark.xfail(
     strict=True,
     reason="infeasible within the jerk limit: handed back at a0 = 2.4-4.4 m/s² by the driver's "
-    "accelerator, a light car's first 0.5 s means after the release are 2.24-3.55 m/s² (at "
+    "accelerator, a light car's first 0.5 s means after the release are 2.25-3.55 m/s² (at "
     "2.5 m/s³ from the first tick, with no powertrain delay, they could not be below a0 - 0.63)",
 )
 @pytest.mark.parametrize("car", OVERRIDE_SHORTFALL)

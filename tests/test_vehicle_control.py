@@ -227,6 +227,45 @@ def test_desired_trajectory_closes_an_error_within_the_envelope() -> None:
     assert s[-1] == pytest.approx(20.3, abs=1e-3)  # a small error: the α-trajectory itself
 
 
+def test_desired_trajectory_leaves_the_error_through_the_delay_then_closes_it_at_alpha() -> None:
+    """With a delay of D periods the error stays as it is for D periods (the car cannot answer
+    sooner), then shrinks by α per period; D = 0 is the paper's α^m."""
+    ref = np.full(11, 20.0)
+    plain = desired_speeds(19.9, 0.5, ref, 0.1, 2.0, 3.5)
+    assert plain == pytest.approx(20.0 - 0.1 * 0.5 ** np.arange(1, 11))
+    delayed = desired_speeds(19.9, 0.5, ref, 0.1, 2.0, 3.5, delay_periods=3.0)
+    assert delayed[:3] == pytest.approx([19.9] * 3)  # m = 1, 2, 3: not yet
+    assert delayed[3:] == pytest.approx(20.0 - 0.1 * 0.5 ** np.arange(1, 8))
+    half = desired_speeds(19.9, 0.5, ref, 0.1, 2.0, 3.5, delay_periods=1.5)
+    assert half[1] == pytest.approx(20.0 - 0.1 * 0.5**0.5)  # fractional delays too
+    with pytest.raises(ValueError, match="delay_periods"):
+        desired_speeds(19.9, 0.5, ref, 0.1, 2.0, 3.5, delay_periods=-1.0)
+
+
+@pytest.mark.parametrize("prior_lag_s", [0.3, 0.6])
+def test_the_plan_answers_a_small_error_more_gently_through_a_slow_powertrain(
+    prior_lag_s: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The controller hands desired_speeds a share of its powertrain delay: for a 0.1 m/s
+    error the first request moves less from the applied torque than it does when the error is
+    to be closed from the next period on (the high gain on noise that overshot a van's
+    crest)."""
+    import rpic_can.vehicle_control as vc
+
+    def first_step(share: float) -> float:
+        monkeypatch.setattr(vc, "CONVERGENCE_DELAY_SHARE", share)
+        ctrl = VehicleCruiseController(VehicleControlSettings(prior_lag_s=prior_lag_s), TICK_S, 10)
+        for _ in range(600):  # a car at 15 m/s, its gain and load learnt at 100 N·m
+            ctrl.observe_tick(15.0, 1e-4, 100.0, 100.0)
+        plan = ctrl.control_period(_period(reference_mps=np.full(21, 15.1)))
+        assert plan is not None
+        return plan.request_nm - 100.0
+
+    share = vc.CONVERGENCE_DELAY_SHARE
+    gentle, eager = first_step(share), first_step(0.0)
+    assert 0.0 < gentle < 0.9 * eager, (gentle, eager)
+
+
 def _period(design: bool = True, **kw: object) -> PeriodInput:
     fields: dict[str, object] = {
         "estimate_mps": 15.0,
