@@ -10,7 +10,8 @@ done by the car's structure instead of a 3-parameter window regression:
   torque applied;
 * :mod:`rpic_can.planner` — the request over the horizon by bounded least squares through the
   lag, within the gate's torque and rate limits, on the desired trajectory
-  ``s(m) = r(m) + α^m (v̂ − r(0))`` (its steps clipped to the comfort envelope).
+  ``s(m) = r(m) + α^max(m − D, 0) (v̂ − r(0))``, ``D`` a share of the identified powertrain
+  delay (:data:`CONVERGENCE_DELAY_SHARE`), its steps clipped to the comfort envelope.
 
 While the gain has not converged (a cold start with no driving to learn from), the plan uses a
 conservative gain — the estimate plus ``conservative_sigmas`` standard deviations, i.e. a car
