@@ -255,7 +255,7 @@ def test_the_plan_answers_a_small_error_more_gently_through_a_slow_powertrain(
     def first_step(share: float) -> float:
         monkeypatch.setattr(vc, "CONVERGENCE_DELAY_SHARE", share)
         ctrl = VehicleCruiseController(VehicleControlSettings(prior_lag_s=prior_lag_s), TICK_S, 10)
-        for _ in range(600):  # a car at 15 m/s, its gain and load learnt at 100 N·m
+        for _ in range(600):  # a car steady at 15 m/s on 100 N·m (the lag still its prior)
             ctrl.observe_tick(15.0, 1e-4, 100.0, 100.0)
         plan = ctrl.control_period(_period(reference_mps=np.full(21, 15.1)))
         assert plan is not None
