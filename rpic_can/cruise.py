@@ -259,6 +259,10 @@ class CruiseControl:
             else -1
         )
         self._max_age_s = config.fusion.max_age_compensation_s
+        # Per sensor: the receive stamp of the reading last fused, and for how many ticks since
+        # it has been the latest (its age in ticks, counted here: see _fuse).
+        self._reading_stamp: list[float | None] = [None] * len(self._sensors)
+        self._reading_ticks = [0] * len(self._sensors)
         self.calibration = WheelCalibration(config.compensation, self._wheels)
         self._period_ticks = config.loop.ticks_per_control
         self._tick_s = config.loop.tick_s
@@ -472,14 +476,19 @@ class CruiseControl:
         """Speeds per sensor (NaN when invalid), the fusion over the valid ones, and which of
         all the sensors it trusted.
 
-        A speed whose frame is late — older than two of its message's cycle times — is carried
-        forward to the tick by the excess (at most ``fusion.max_age_compensation_s``) times the
-        car's measured acceleration: a wheel frame 70 ms old while the car accelerates at
-        1.8 m/s² is 0.13 m/s behind, and a fusion of it is too (the HIL VM's vehicle process,
-        stalled, once made the plan jump for it). Frames on time are used as they are, so a
-        decision does not hang on receive times to the microsecond (a replay from a bus log
-        has the bus's times, not the daemon's). A sensor's lie is not changed by it; delaying
-        frames moves a reading by at most the cap times the acceleration.
+        Each speed is carried forward to the tick by its age (at most
+        ``fusion.max_age_compensation_s``) times the car's measured acceleration. The age is
+        counted in ticks: how many ticks this reading has been the latest of its sensor. A
+        10 Hz GNSS speed is up to 90 ms old before the next one arrives; used as it was, while
+        the car accelerated at 1.8 m/s², it pulled the fused speed 0.02 m/s behind the car on
+        average (the car ran that far ahead of its reference). Counting ticks rather than
+        subtracting receive stamps keeps a decision independent of receive times to the
+        microsecond (a replay from a bus log has the bus's times, not the daemon's). A frame
+        that arrived late — older than two of its message's cycle times when drained — is
+        carried by that excess if it is larger (a wheel frame 70 ms old while the car
+        accelerates at 1.8 m/s² is 0.13 m/s behind, and a fusion of it is too: the HIL VM's
+        vehicle process, stalled, once made the plan jump for it). A sensor's lie is not changed
+        by it; delaying frames moves a reading by at most the cap times the acceleration.
 
         Then the honest-sensor compensation (:mod:`rpic_can.sensor_compensation`, unless
         ``compensation.enabled`` is false): the GNSS speed is carried forward by its latency;
@@ -491,6 +500,7 @@ class CruiseControl:
         y, c = [], []  # whitened readings and gains of the valid sensors
         accel = self._measured_accel_mps2 if math.isfinite(self._measured_accel_mps2) else 0.0
         max_age = self._max_age_s
+        tick_s = self._tick_s
         comp = self.config.compensation
         compensate = comp.enabled
         yaw = 0.0
@@ -506,6 +516,11 @@ class CruiseControl:
         readings = snapshot.speeds
         for i, name in enumerate(self._sensors):
             reading = readings[name]
+            if reading.received_s != self._reading_stamp[i]:  # a new reading: age 0 ticks
+                self._reading_stamp[i] = reading.received_s
+                self._reading_ticks[i] = 0
+            else:
+                self._reading_ticks[i] += 1
             position = self._positions[i]
             if not reading.valid or reading.speed_mps is None:
                 speeds.append(math.nan)
@@ -518,10 +533,11 @@ class CruiseControl:
                 std = max(std, reading.accuracy_mps or std)
             gain = self._gain_list[i]
             measured = reading.speed_mps
-            if max_age > 0.0 and reading.received_s is not None:
-                late = now_s - reading.received_s - self._on_time_s[i]
-                if late > 0.0:
-                    measured += gain * accel * min(late, max_age)
+            received = reading.received_s
+            if max_age > 0.0 and received is not None:
+                age = max(self._reading_ticks[i] * tick_s, now_s - received - self._on_time_s[i])
+                if age > 0.0:
+                    measured += gain * accel * min(age, max_age)
             if compensate and position is None and comp.gnss_latency_s > 0.0:
                 measured += gain * accel * comp.gnss_latency_s
             if compensate and position is not None:

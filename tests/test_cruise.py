@@ -284,9 +284,9 @@ def test_the_acceleration_taken_over_is_a_fit_not_a_difference_of_two_noisy_mean
 
 
 def test_a_late_frame_is_carried_forward_by_the_cars_acceleration() -> None:
-    """A wheel frame 70 ms old (its cycle is 10 ms) while the car accelerates at 1.8 m/s² is
-    carried forward by the 50 ms beyond two cycles before fusion (at most
-    max_age_compensation_s); frames on time are used as they are; 0 turns it off."""
+    """A wheel frame 70 ms old when first fused (its cycle is 10 ms) while the car accelerates
+    at 1.8 m/s² is carried forward by the 50 ms beyond two cycles before fusion (at most
+    max_age_compensation_s); frames on time and new are used as they are; 0 turns it off."""
     from types import SimpleNamespace
 
     from rpic_can.cruise import CruiseControl
@@ -312,6 +312,42 @@ def test_a_late_frame_is_carried_forward_by_the_cars_acceleration() -> None:
     assert speeds[4] == pytest.approx(10.0 + 1.8 * on.fusion.max_age_compensation_s)  # capped
     off = ServiceConfig.model_validate({"fusion": {"max_age_compensation_s": 0.0}})
     assert fused_speeds(off, {"FL": 0.07}) == pytest.approx([10.0] * 5)
+
+
+def test_a_held_reading_is_carried_forward_by_the_ticks_it_has_been_the_latest() -> None:
+    """The 10 Hz GNSS speed stays the latest for nine ticks of a 100 Hz loop: each tick it is
+    carried forward by its age in ticks times the car's acceleration (it pulled the fused speed
+    0.02 m/s behind an accelerating car before). The age is counted, not taken from receive
+    stamps: a stamp a fraction of a tick off (a bus log's time) changes nothing."""
+    from types import SimpleNamespace
+
+    from rpic_can.cruise import CruiseControl
+    from rpic_can.validity import Latest, SpeedReading
+
+    def gnss_speeds(offset_s: float) -> list[float]:
+        config = ServiceConfig()
+        cruise = CruiseControl(config)
+        cruise._measured_accel_mps2 = 1.8
+        tick_s = config.loop.tick_s
+        unknown: Latest[object] = Latest(False, None, None, None)
+        out = []
+        for k in range(12):
+            now = 5.0 + k * tick_s
+            gnss_stamp = 5.0 + (0.1 if k >= 10 else 0.0) - offset_s  # a new fix at tick 10
+            readings = {n: SpeedReading(n, True, 10.0, now - offset_s) for n in config.sensor_names}
+            readings["GNSS"] = SpeedReading("GNSS", True, 10.0, gnss_stamp)
+            snapshot = SimpleNamespace(
+                time_s=now, speeds=readings, yaw_rate=unknown, powertrain=unknown
+            )
+            speeds, _, _ = cruise._fuse(snapshot)  # type: ignore[arg-type]
+            out.append(speeds[config.sensor_names.index("GNSS")])
+            assert speeds[:4] == pytest.approx([10.0] * 4)  # the wheels are new every tick
+        return out
+
+    speeds = gnss_speeds(0.0)
+    expected = [10.0 + 1.8 * k * 0.01 for k in range(10)] + [10.0, 10.0 + 1.8 * 0.01]
+    assert speeds == pytest.approx(expected)
+    assert gnss_speeds(0.0004) == speeds  # exactly: the stamps' offset does not enter
 
 
 def test_engaged_between_period_ends_the_reference_keeps_pace_with_the_car() -> None:

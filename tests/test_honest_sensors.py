@@ -135,18 +135,6 @@ def test_a_gnss_outage_does_not_fault_the_car() -> None:
     assert {r.result.fault.name for r in rows} == {"NONE"}
 
 
-_COLD_FL = pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "issue 15, not met on a cold start for FL: the liar is out within 0.5 s on every seed, "
-        "but FL's own tyre is 2 % large (the lie partly cancels it) and, 30 s after a cold "
-        "start, RR's 2 % tyre is still being learnt: in the first seconds of the lie FL, RR "
-        "and the GNSS agree where M = 2, and the fused p99 after the lie is 0.18-0.25 m/s "
-        "over seeds 1-8 (0.245 on seed 1). With the calibration kept from an earlier drive "
-        "(compensation.state_path) it holds: see below."
-    ),
-)
-
 ATTACK_SEEDS = (1, 2, 3, 4)
 """The cold-start attack is judged on several seeds: on one, a p99 near its bound passes or
 fails by the noise's luck."""
@@ -172,14 +160,17 @@ def test_a_1_mps_bias_is_still_excluded_within_a_second_among_honest_sensors(sen
         assert _detected_s(rows, index, LIE_FROM_S) <= 1.0, seed
 
 
-@pytest.mark.parametrize("sensor", [pytest.param("FL", marks=_COLD_FL), "RL", "GNSS"])
+@pytest.mark.parametrize("sensor", ["FL", "RL", "GNSS"])
 def test_a_1_mps_liar_among_honest_sensors_gains_nothing(sensor: str) -> None:
     """The same liar gains nothing: the fused speed stays within the honest bound (0.2 m/s at
     p99) after it starts, on each of ``ATTACK_SEEDS``.
 
     (FL is also the wheel whose tyre is 2 % large: a liar there can widen its own tolerance to
     the 2 % cap over ``disagreement_time_s`` and is then trusted on some ticks, with a small
-    weight; what it can move the fused speed by is what this bounds.)"""
+    weight; what it can move the fused speed by is what this bounds. On FL this was a strict
+    xfail, 0.18-0.25 m/s over seeds 1-8, until the 10 Hz GNSS speed, held for up to 90 ms
+    while the lie starts in braking, was carried forward by its age in ticks: 0.17-0.19 m/s
+    since.)"""
     for seed in ATTACK_SEEDS:
         after = tuple(r for r in _cold_liar(sensor, seed) if r.result.time_s >= LIE_FROM_S)
         assert _fused_p99(after) <= FUSED_P99_MAX_MPS, seed
@@ -201,9 +192,8 @@ def _learnt_on_an_earlier_drive() -> tuple[tuple[str, object], ...]:
 def test_with_the_calibration_kept_from_an_earlier_drive_a_liar_gains_nothing(
     sensor: str,
 ) -> None:
-    """The cold-start gap above (on FL) closes once the tyres are learnt: starting from the
-    calibration of one earlier drive, a 1 m/s bias on a wheel is excluded within 1 s and the
-    fused speed stays within 0.2 m/s at p99 after it."""
+    """Starting from the calibration of one earlier drive (the tyres learnt), a 1 m/s bias on
+    a wheel is excluded within 1 s and the fused speed stays within 0.2 m/s at p99 after it."""
     car = get_car("nominal")
     config = honest_config("all", car)
     drive = honest_drive("all", car)
