@@ -478,7 +478,9 @@ class CruiseControl:
 
         Each speed is carried forward to the tick by its age (at most
         ``fusion.max_age_compensation_s``) times the car's measured acceleration. The age is
-        counted in ticks: how many ticks this reading has been the latest of its sensor. A
+        counted in ticks: how many ticks this reading has been the latest of its sensor (ticks
+        run: deadlines an overrun skipped are not counted, the lateness rule below covers a
+        frame older than two cycles). A
         10 Hz GNSS speed is up to 90 ms old before the next one arrives; used as it was, while
         the car accelerated at 1.8 m/s², it pulled the fused speed 0.02 m/s behind the car on
         average (the car ran that far ahead of its reference). Counting ticks rather than
