@@ -480,10 +480,10 @@ class CruiseControl:
         ``fusion.max_age_compensation_s``) times the car's measured acceleration. The age is
         counted in ticks: how many ticks this reading has been the latest of its sensor (ticks
         run: deadlines an overrun skipped are not counted, the lateness rule below covers a
-        frame older than two cycles). A
-        10 Hz GNSS speed is up to 90 ms old before the next one arrives; used as it was, while
-        the car accelerated at 1.8 m/s², it pulled the fused speed 0.02 m/s behind the car on
-        average (the car ran that far ahead of its reference). Counting ticks rather than
+        frame older than two cycles). A 10 Hz GNSS speed is up to 90 ms old before the next one
+        arrives; used as it was, it pulled the fused speed about 0.01 m/s further behind an
+        accelerating car (fused − true −0.017 m/s at 1–2.5 m/s² on a compact diesel, −0.007
+        since), and the car ran that far ahead of its reference. Counting ticks rather than
         subtracting receive stamps keeps a decision independent of receive times to the
         microsecond (a replay from a bus log has the bus's times, not the daemon's). A frame
         that arrived late — older than two of its message's cycle times when drained — is

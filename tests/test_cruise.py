@@ -317,7 +317,7 @@ def test_a_late_frame_is_carried_forward_by_the_cars_acceleration() -> None:
 def test_a_held_reading_is_carried_forward_by_the_ticks_it_has_been_the_latest() -> None:
     """The 10 Hz GNSS speed stays the latest for nine ticks of a 100 Hz loop: each tick it is
     carried forward by its age in ticks times the car's acceleration (it pulled the fused speed
-    0.02 m/s behind an accelerating car before). The age is counted, not taken from receive
+    about 0.01 m/s behind an accelerating car before). The age is counted, not taken from receive
     stamps: a stamp a fraction of a tick off (a bus log's time) changes nothing."""
     from types import SimpleNamespace
 
