@@ -165,7 +165,7 @@ def test_at_one_torque_slip_is_not_told_from_the_tyre() -> None:
 
 
 def test_nothing_is_learnt_while_the_car_accelerates_or_brakes_hard() -> None:
-    """Above 1.5 m/s² the fused speed lags (the GNSS's hold and latency): fitting every wheel
+    """Above 1.5 m/s² the fused speed lagged (the GNSS's hold and latency): fitting every wheel
     against it then moved all the scales together, and the fused speed with them."""
     gate = WheelCalibration.MAX_FIT_ACCEL_MPS2
     assert gate == 1.5
