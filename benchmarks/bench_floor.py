@@ -1,0 +1,207 @@
+"""How close the daemon's controller comes to the best any controller could do on each car.
+
+For every grade change of the fleet drive (the hill at 54 s, the ±7 % crest at 64 s, the valley
+at 80 s, with the +30 % load from 74 s), on every car of sim/fleet.py: the smallest peak speed
+error that *any* request could give within that car's powertrain (lag, dead time) and gate
+(torque range, rate limit), knowing the grade exactly and in advance but not moving before
+``detect`` seconds after the change begins (sim/bounds.py, a linear programme). Beside it, the
+peak |v − r| the daemon's controller (``rpic``) reaches on that change in the fleet benchmark's
+run of that car (same seed), and the *implied detection delay*: the ``detect`` at which the
+floor equals what rpic reached. A controller can only be as early as its sensors' noise lets it
+see the change: the crest's 0.34 m/s³ change of road load passes three standard deviations of a
+matched filter on the fused speed's noise (0.025–0.033 m/s at 100 Hz) after about 0.40–0.45 s
+(docs/controller.md).
+
+The floor leaves out noise, the control period and learning, so it is a true lower bound; the
+issue-11 target of 0.25 m/s is printed beside it. Also run: the slowest van under each sensor
+attack of the fleet benchmark (its seed there), against the same floors.
+
+Usage: ``python benchmarks/bench_floor.py [--jobs 2]``; writes ``docs/figures/floor.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass, replace
+from multiprocessing import Pool
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sim.bounds import PowertrainLimits, peak_error_floor  # noqa: E402
+from sim.fleet import FLEET, FLEET_ATTACKS, Car, Drive, fleet_drive, get_car  # noqa: E402
+from sim.fleet_runs import simulate_on_car  # noqa: E402
+from sim.vehicle_model import GRAVITY_MPS2  # noqa: E402
+
+DETECT_S = (0.2, 0.3, 0.4)
+"""Detection delays the floor is printed for, s."""
+STEP_S = 0.01
+"""The floor's step (the service tick), s."""
+AFTER_S = 6.0
+"""How long after a grade ramp ends the floor's horizon runs, s (ten lags of the slowest car)."""
+TARGET_MPS = 0.25
+"""Issue 11's worst settled error target, m/s."""
+SLOWEST = "van-heavy-slow"
+ATTACK_SEED = 103  # bench_fleet's seed for the slowest van's attack runs (100 + its index)
+
+
+@dataclass(frozen=True)
+class GradeChange:
+    """One grade ramp of a drive, as the floor needs it.
+
+    Attributes:
+        start_s, end_s: when the ramp starts, and when the next event of the drive comes (the
+            window rpic's peak error is measured over), s.
+        load_mps2: the change of road load per floor step from the ramp's start, m/s².
+        car: the car's gain and limits then (its mass with any load; headroom from the torque
+            that holds the set speed on the grade before the ramp).
+    """
+
+    start_s: float
+    end_s: float
+    load_mps2: np.ndarray
+    car: PowertrainLimits
+
+
+def _grade_load_mps2(percent: float) -> float:
+    return GRAVITY_MPS2 * math.sin(math.atan(percent / 100.0))
+
+
+def grade_changes(car: Car, drive: Drive) -> list[GradeChange]:
+    """Every grade ramp of ``drive`` on ``car``, with the car's state when it begins."""
+    script = drive.script
+    vehicle = script.vehicle
+    grade = 100.0 * math.tan(vehicle.grade_rad)
+    mass = vehicle.mass_kg
+    set_speed = math.nan
+    changes: list[GradeChange] = []
+    events = script.events
+    for n, event in enumerate(events):
+        if event.set_speed_mps is not None:
+            set_speed = event.set_speed_mps
+        if event.extra_load_kg is not None:
+            mass = vehicle.mass_kg + event.extra_load_kg
+        if event.grade_percent is None:
+            continue
+        if event.grade_ramp_s > 0.0 and math.isfinite(set_speed):
+            t = np.arange(round((event.grade_ramp_s + AFTER_S) / STEP_S)) * STEP_S
+            fraction = np.clip(t / event.grade_ramp_s, 0.0, 1.0)
+            percent = grade + fraction * (event.grade_percent - grade)
+            load = GRAVITY_MPS2 * np.sin(np.arctan(percent / 100.0)) - _grade_load_mps2(grade)
+            params = replace(vehicle, mass_kg=mass).on_grade(grade)
+            held = params.steady_torque_nm(set_speed)
+            end = events[n + 1].time_s if n + 1 < len(events) else drive.duration_s
+            changes.append(
+                GradeChange(
+                    start_s=event.time_s,
+                    end_s=end,
+                    load_mps2=load,
+                    car=PowertrainLimits(
+                        gain_per_nm_kg_m=1.0 / (mass * vehicle.wheel_radius_m),
+                        lag_s=vehicle.torque_lag_s,
+                        dead_time_s=vehicle.dead_time_s,
+                        rate_limit_nm_per_s=car.rate_limit_nm_per_s,
+                        torque_down_nm=max(0.0, held - car.torque_min_nm),
+                        torque_up_nm=max(0.0, car.torque_max_nm - held),
+                    ),
+                )
+            )
+        grade = event.grade_percent
+    return changes
+
+
+def implied_detect_s(change: GradeChange, reached_mps: float) -> float:
+    """The detection delay at which the floor equals ``reached_mps`` (s, bisection to 10 ms;
+    0 if rpic is below the floor of an instant detection, inf beyond 2 s)."""
+    lo, hi = 0.0, 2.0
+    if peak_error_floor(change.load_mps2, STEP_S, change.car, lo).peak_error_mps >= reached_mps:
+        return 0.0
+    if peak_error_floor(change.load_mps2, STEP_S, change.car, hi).peak_error_mps < reached_mps:
+        return math.inf
+    while hi - lo > 0.01:
+        mid = 0.5 * (lo + hi)
+        floor = peak_error_floor(change.load_mps2, STEP_S, change.car, mid).peak_error_mps
+        lo, hi = (mid, hi) if floor < reached_mps else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def one(
+    job: tuple[str, str, int],
+) -> tuple[str, str, list[tuple[float, list[float], float, float]]]:
+    """rpic on one car (and attack): per grade change (start, floors, reached, implied)."""
+    name, attack, seed = job
+    car = get_car(name)
+    drive = fleet_drive(car)
+    chosen = (attack, FLEET_ATTACKS[attack]) if attack else None
+    _, rows, _ = simulate_on_car("rpic", car, drive, attack=chosen, seed=seed)
+    time_s = np.array([r.result.time_s for r in rows])
+    error = np.array([abs(r.true_speed_mps - r.result.reference_mps) for r in rows])
+    engaged = np.array([r.result.state.name == "ENGAGED" for r in rows])
+    out = []
+    for change in grade_changes(car, drive):
+        window = engaged & (time_s >= change.start_s) & (time_s < change.end_s)
+        reached = float(error[window].max()) if window.any() else math.nan
+        floors = [
+            peak_error_floor(change.load_mps2, STEP_S, change.car, d).peak_error_mps
+            for d in DETECT_S
+        ]
+        implied = implied_detect_s(change, reached) if math.isfinite(reached) else math.nan
+        out.append((change.start_s, floors, reached, implied))
+    return name, attack, out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
+    args = parser.parse_args()
+    jobs = [(car.name, "", i) for i, car in enumerate(FLEET)]
+    jobs += [(SLOWEST, attack, ATTACK_SEED) for attack in FLEET_ATTACKS]
+    started = time.perf_counter()
+    with Pool(args.jobs) as pool:
+        results = pool.map(one, jobs, chunksize=1)
+    floors_head = " ".join(f"{f'@{d:.1f}s':>6s}" for d in DETECT_S)
+    lines = [
+        f"{len(results)} rpic runs of the fleet drive, floors by linear programme, in "
+        f"{time.perf_counter() - started:.0f} s",
+        "per grade change: the floor of the peak |v − r| (m/s) for a detection delay of "
+        f"{', '.join(f'{d:.1f}' for d in DETECT_S)} s; rpic's peak on it; the delay at which",
+        "the floor equals rpic's (s). Changes: hill 0 → +7 % (54 s), crest +7 → −7 % (64 s), "
+        "valley −7 → 0 % with +30 % load (80 s).",
+        f"  {'car':28s} {'change':>6s} {floors_head}   {'rpic':>6s} {'implied':>7s}",
+    ]
+    implied_all: list[float] = []
+    above_target_floor: list[str] = []
+    for name, attack, changes in results:
+        label = name + (f" + {attack}" if attack else "")
+        for start, floors, reached, implied in changes:
+            implied_all.append(implied)
+            if floors[DETECT_S.index(0.3)] > TARGET_MPS:
+                above_target_floor.append(f"{label} at {start:.0f} s")
+            cells = " ".join(f"{f:6.3f}" for f in floors)
+            lines.append(f"  {label:28s} {start:5.0f}s {cells}   {reached:6.3f} {implied:7.2f}")
+    finite = [x for x in implied_all if math.isfinite(x)]
+    lines.append(
+        f"implied detection delay over every change: median {np.median(finite):.2f} s, "
+        f"worst {max(implied_all):.2f} s"
+    )
+    lines.append(
+        f"changes whose floor at 0.3 s detection is above the {TARGET_MPS} m/s target: "
+        + (", ".join(above_target_floor) if above_target_floor else "none")
+    )
+    text = "\n".join(lines)
+    print(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "floor.md").write_text("```\n" + text + "\n```\n", encoding="utf-8")
+    print(f"wrote {args.out / 'floor.md'}")
+    return 0 if all(not math.isnan(x) for x in implied_all) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
