@@ -113,6 +113,7 @@ def peak_error_floor(
     Raises:
         ValueError: naming the argument, for a non-finite or empty load, a bad step or a
             negative detection time.
+        RuntimeError: if the solver reports no optimum (its message is kept).
     """
     load = np.asarray(load_change_mps2, dtype=np.float64)
     if load.ndim != 1 or load.size < 2 or not np.all(np.isfinite(load)):
