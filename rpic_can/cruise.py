@@ -479,18 +479,13 @@ class CruiseControl:
         Each speed is carried forward to the tick by its age (at most
         ``fusion.max_age_compensation_s``) times the car's measured acceleration. The age is
         counted in ticks: how many ticks this reading has been the latest of its sensor (ticks
-        run: deadlines an overrun skipped are not counted, the lateness rule below covers a
-        frame older than two cycles). A 10 Hz GNSS speed is up to 90 ms old before the next one
-        arrives; used as it was, it pulled the fused speed about 0.01 m/s further behind an
-        accelerating car (fused − true −0.017 m/s at 1–2.5 m/s² on a compact diesel, −0.007
-        since), and the car ran that far ahead of its reference. Counting ticks rather than
-        subtracting receive stamps keeps a decision independent of receive times to the
-        microsecond (a replay from a bus log has the bus's times, not the daemon's). A frame
-        that arrived late — older than two of its message's cycle times when drained — is
-        carried by that excess if it is larger (a wheel frame 70 ms old while the car
-        accelerates at 1.8 m/s² is 0.13 m/s behind, and a fusion of it is too: the HIL VM's
-        vehicle process, stalled, once made the plan jump for it). A sensor's lie is not changed
-        by it; delaying frames moves a reading by at most the cap times the acceleration.
+        run: deadlines an overrun skipped are not counted), so that a decision does not depend
+        on receive times to the microsecond (a replay from a bus log has the bus's times, not
+        the daemon's). A frame that arrived late — older than two of its message's cycle times
+        when drained — is carried by that excess if it is larger. A sensor's lie is not changed
+        by it; delaying frames moves a reading by at most the cap times the acceleration. What
+        each rule was measured to cost or fix is in docs/controller.md ("Held and late readings
+        carried forward").
 
         Then the honest-sensor compensation (:mod:`rpic_can.sensor_compensation`, unless
         ``compensation.enabled`` is false): the GNSS speed is carried forward by its latency;
@@ -518,8 +513,9 @@ class CruiseControl:
         readings = snapshot.speeds
         for i, name in enumerate(self._sensors):
             reading = readings[name]
-            if reading.received_s != self._reading_stamp[i]:  # a new reading: age 0 ticks
-                self._reading_stamp[i] = reading.received_s
+            received = reading.received_s
+            if received != self._reading_stamp[i]:  # a new reading: age 0 ticks
+                self._reading_stamp[i] = received
                 self._reading_ticks[i] = 0
             else:
                 self._reading_ticks[i] += 1
@@ -535,7 +531,6 @@ class CruiseControl:
                 std = max(std, reading.accuracy_mps or std)
             gain = self._gain_list[i]
             measured = reading.speed_mps
-            received = reading.received_s
             if max_age > 0.0 and received is not None:
                 age = max(self._reading_ticks[i] * tick_s, now_s - received - self._on_time_s[i])
                 if age > 0.0:
