@@ -312,12 +312,8 @@ class WheelCalibration:
             torque_nm: the applied wheel torque, N·m (0 when not known).
             dt_s: the tick, s (> 0).
             accel_mps2: the car's measured acceleration, m/s²: above ``MAX_FIT_ACCEL_MPS2``
-                the fit learns nothing (the fused speed lagged then, through the GNSS's hold
-                and latency, when that was measured: the hold is carried forward since, the
-                gate kept and not measured again; with no gate every scale followed it
-                together, +0.07 % in a 40 s manoeuvre, and the fused speed with them; with a
-                gate at 0.5 m/s² a van learnt its tyres and slip on a fifth of a drive,
-                docs/fusion.md).
+                the fit learns nothing (the fused speed lagged the car there when this was
+                measured; why the gate sits where it does: docs/fusion.md).
         """
         c = self.config
         if not (math.isfinite(fused_mps) and fused_mps >= max(c.min_speed_mps, 1e-3)):
