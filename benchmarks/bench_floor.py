@@ -69,8 +69,9 @@ class GradeChange:
     car: PowertrainLimits
 
 
-def _grade_load_mps2(percent: float) -> float:
-    return GRAVITY_MPS2 * math.sin(math.atan(percent / 100.0))
+def _grade_load_mps2(percent: np.ndarray | float) -> np.ndarray:
+    """Road load per unit mass of a grade (%), m/s² (as sim/vehicle_model's resistance)."""
+    return GRAVITY_MPS2 * np.sin(np.arctan(np.asarray(percent) / 100.0))
 
 
 def grade_changes(car: Car, drive: Drive) -> list[GradeChange]:
@@ -93,7 +94,7 @@ def grade_changes(car: Car, drive: Drive) -> list[GradeChange]:
             t = np.arange(round((event.grade_ramp_s + AFTER_S) / STEP_S)) * STEP_S
             fraction = np.clip(t / event.grade_ramp_s, 0.0, 1.0)
             percent = grade + fraction * (event.grade_percent - grade)
-            load = GRAVITY_MPS2 * np.sin(np.arctan(percent / 100.0)) - _grade_load_mps2(grade)
+            load = _grade_load_mps2(percent) - _grade_load_mps2(grade)
             params = replace(vehicle, mass_kg=mass).on_grade(grade)
             held = params.steady_torque_nm(set_speed)
             end = events[n + 1].time_s if n + 1 < len(events) else drive.duration_s

@@ -127,7 +127,7 @@ def peak_error_floor(
     n = load.size
     a = 1.0 if car.lag_s == 0.0 else 1.0 - math.exp(-dt_s / car.lag_s)
     k = round(car.dead_time_s / dt_s)
-    held = min(n, math.ceil(detect_s / dt_s - 1e-9))
+    hold_steps = min(n, math.ceil(detect_s / dt_s - 1e-9))
     g = car.gain_per_nm_kg_m
     # Variables: c (n requests), u (n applied), e (n errors), peak; u_0 = e_0 = 0. Torques are
     # in acceleration units (g·N·m, m/s²) so that every coefficient is of order 1.
@@ -170,7 +170,7 @@ def peak_error_floor(
 
     down = None if math.isinf(car.torque_down_nm) else -g * car.torque_down_nm
     up = None if math.isinf(car.torque_up_nm) else g * car.torque_up_nm
-    bounds = [(0.0, 0.0) if i < held else (down, up) for i in range(n)]
+    bounds = [(0.0, 0.0) if i < hold_steps else (down, up) for i in range(n)]
     bounds += [(None, None)] * (2 * n) + [(0.0, None)]
     cost = np.zeros(n_vars)
     cost[peak] = 1.0
