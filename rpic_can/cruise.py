@@ -66,6 +66,7 @@ __all__ = [
     "reference_limits",
     "request_signals",
     "status_signals",
+    "vehicle_settings",
 ]
 
 
@@ -214,7 +215,16 @@ def make_controller(config: ServiceConfig) -> CruiseController:
                 max_condition=c.max_condition,
             )
         )
-    settings = VehicleControlSettings(
+    return VehicleCruiseController(
+        vehicle_settings(config), config.loop.tick_s, config.loop.ticks_per_control
+    )
+
+
+def vehicle_settings(config: ServiceConfig) -> VehicleControlSettings:
+    """The vehicle form's settings from ``config.controller`` (what :func:`make_controller`
+    builds it with; a benchmark may ``dataclasses.replace`` a field of them)."""
+    c = config.controller
+    return VehicleControlSettings(
         horizon_s=c.plan_horizon_s,
         smoothness_s2=c.smoothness_s2,
         conservative_sigmas=c.conservative_sigmas,
@@ -228,7 +238,6 @@ def make_controller(config: ServiceConfig) -> CruiseController:
             wheel_radius_max_m=c.wheel_radius_max_m,
         ),
     )
-    return VehicleCruiseController(settings, config.loop.tick_s, config.loop.ticks_per_control)
 
 
 class CruiseControl:

@@ -124,12 +124,14 @@ def simulate_on_car(
     attack: tuple[str, SensorAttack] | None = None,
     seed: int = 0,
     base: ServiceConfig | None = None,
+    factory: Callable[[ServiceConfig], CruiseController] | None = None,
 ) -> tuple[FleetRun, list[SimulatedTick], ServiceConfig]:
-    """:func:`run_on_car`, with the simulated ticks and the run's configuration."""
+    """:func:`run_on_car`, with the simulated ticks and the run's configuration. ``factory``
+    builds the controller instead of the named one's (the name then labels the run)."""
     from sim.fleet import fleet_config
 
     config = fleet_config(car, base)
-    ctrl = controller_factory(controller)(config)
+    ctrl = (factory or controller_factory(controller))(config)
     attacks = (attack[1],) if attack is not None else ()
     rows = simulate(
         config, drive.script, drive.duration_s, attacks=attacks, seed=seed, controller=ctrl

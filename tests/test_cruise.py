@@ -14,8 +14,9 @@ import pytest
 
 from rpic_can.config import ServiceConfig
 from rpic_can.control import ControlStatus
-from rpic_can.cruise import gate_config
+from rpic_can.cruise import gate_config, make_controller, vehicle_settings
 from rpic_can.safety import FaultCode, GateState
+from rpic_can.vehicle_control import VehicleCruiseController
 from sim.closed_loop import SimulatedTick, simulate
 from sim.ecu import DriverEvent, DriverScript, SensorAttack
 from sim.metrics import settled_mask
@@ -378,3 +379,14 @@ def test_engaged_between_period_ends_the_reference_keeps_pace_with_the_car() -> 
     assert rise == pytest.approx(v[first_plan - 1] - v[release], rel=0.2), rise
     # ... and the car stays on it through the return to the set speed.
     assert np.abs(errors(rows[release:])).max() <= 0.15
+
+
+def test_the_vehicle_form_is_built_from_vehicle_settings() -> None:
+    """make_controller and vehicle_settings (which bench_seeds.py varies) agree, field by
+    field, and the configuration reaches them."""
+    config = ServiceConfig.model_validate({"controller": {"smoothness_s2": 0.05}})
+    controller = make_controller(config)
+    assert isinstance(controller, VehicleCruiseController)
+    assert controller.settings == vehicle_settings(config)
+    assert controller.settings.smoothness_s2 == 0.05
+    assert vehicle_settings(ServiceConfig()).smoothness_s2 != 0.05
