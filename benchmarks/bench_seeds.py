@@ -11,11 +11,12 @@ rms; writes ``docs/figures/seeds.md``.
 
 ``--estimator KEY=VALUE`` (repeatable) replaces a field of the estimator's settings
 (``rpic_can.estimator.EstimatorSettings``) for every run, e.g.
-``--estimator load_drift_mps2_per_sqrt_s=0.3 --estimator load_rate_drift_mps3_per_sqrt_s=0.1``
-reproduces the defaults before 2026-12-23.
+``--estimator load_drift_mps2_per_sqrt_s=0.15`` (the road load's drift halved: better means,
+a wider tail under attack; docs/controller.md, "The road load's drift, over many noise
+seeds"). Only a run without overrides writes ``docs/figures/seeds.md``.
 
 Usage: ``python benchmarks/bench_seeds.py [--seeds 6] [--jobs 2] [--estimator KEY=VALUE ...]``
-(about 3.5 min with 2 jobs and 6 seeds).
+(about 3 min with 2 jobs and 6 seeds on a quiet machine).
 """
 
 from __future__ import annotations
