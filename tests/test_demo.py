@@ -119,12 +119,27 @@ def test_sigterm_stops_the_demo_and_an_ignored_sighup_stays_ignored(
 
 
 def test_stop_from_another_thread_ends_the_drive_early(tmp_path: Path) -> None:
+    """Stopped from another thread once the demo's own record holds 60 ticks (not after a
+    wall-clock delay: on a busy machine the drive starts late, and a 1.5 s timer once fired
+    after 48 ticks)."""
     demo = Demo(demo_options(30.0, out_dir=tmp_path, record=False))
-    timer = threading.Timer(1.5, demo.stop, args=("test",))
-    timer.start()
+
+    def stop_once_driven() -> None:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            recorder = demo.recorder
+            if recorder is not None and recorder.ticks >= 60:
+                break
+            time.sleep(0.01)
+        demo.stop("test")
+
+    stopper = threading.Thread(target=stop_once_driven)
+    stopper.start()
     started = time.monotonic()
-    summary = demo.run()
-    timer.join()
+    try:
+        summary = demo.run()
+    finally:
+        stopper.join()
     assert time.monotonic() - started < 15.0
     assert summary.stopped_by == "test" and summary.ticks > 50
     assert summary.driven_s < 10.0
