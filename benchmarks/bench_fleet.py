@@ -24,7 +24,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from sim.fleet import FLEET, FLEET_ATTACKS, fleet_drive, get_car  # noqa: E402
-from sim.fleet_runs import CONTROLLERS, FleetRun, median, run_on_car, worst  # noqa: E402
+from sim.fleet_runs import (  # noqa: E402
+    CONTROLLERS,
+    FleetRun,
+    median,
+    ride_targets,
+    run_on_car,
+    worst,
+)
 
 ATTACK_CARS = ("nominal", "city-light-fast", "van-heavy-fast", "van-heavy-slow")
 
@@ -71,13 +78,14 @@ def targets(runs: list[FleetRun], baseline: list[FleetRun]) -> list[str]:
         for r in runs
         if (r.car, r.attack) in base
     ]
+    per_run = dict(ride_targets(m))
     checks = [
-        ("settled error <= 0.25 m/s on every car", worst([x.settled_max_mps for x in m]) <= 0.25),
-        ("settled rms <= 0.04 m/s on every car", worst([x.settled_rms_mps for x in m]) <= 0.04),
+        ("settled error <= 0.25 m/s on every car", per_run["settled error <= 0.25 m/s"]),
+        ("settled rms <= 0.04 m/s on every car", per_run["settled rms <= 0.04 m/s"]),
         ("true peak <= 0.5 m/s on the nominal car", worst(nominal) <= 0.5),
-        ("0 % of time outside the envelope", worst([x.outside_envelope_share for x in m]) == 0),
-        ("p99 jerk <= 4.5 m/s³", worst([x.jerk_p99_mps3 for x in m]) <= 4.5),
-        ("overshoot <= 0.3 m/s", worst([x.overshoot_mps for x in m]) <= 0.3),
+        ("0 % of time outside the envelope", per_run["0 % of time outside the envelope"]),
+        ("p99 jerk <= 4.5 m/s³", per_run["p99 jerk <= 4.5 m/s³"]),
+        ("overshoot <= 0.3 m/s", per_run["overshoot <= 0.3 m/s"]),
         (
             f"better than pi-ff on worst settled error on every run ({sum(beaten)}/{len(beaten)})",
             bool(beaten) and all(beaten),

@@ -41,7 +41,7 @@ from rpic_can.cruise_controller import CruiseController  # noqa: E402
 from rpic_can.estimator import EstimatorSettings  # noqa: E402
 from rpic_can.vehicle_control import VehicleCruiseController  # noqa: E402
 from sim.fleet import FLEET_ATTACKS, fleet_drive, get_car  # noqa: E402
-from sim.fleet_runs import simulate_on_car  # noqa: E402
+from sim.fleet_runs import ride_targets, simulate_on_car  # noqa: E402
 from sim.ride import RideMetrics  # noqa: E402
 
 CARS = (
@@ -151,13 +151,7 @@ def main() -> int:
         f"{max(m.outside_envelope_share for m in every):.2%}",
         "targets (issue 11) on every run:",
     ]
-    checks = [
-        ("settled error <= 0.25 m/s", bool(settled.max() <= 0.25)),
-        ("settled rms <= 0.04 m/s", bool(srms.max() <= 0.04)),
-        ("overshoot <= 0.3 m/s", max(m.overshoot_mps for m in every) <= 0.3),
-        ("p99 jerk <= 4.5 m/s³", max(m.jerk_p99_mps3 for m in every) <= 4.5),
-        ("0 % of time outside the envelope", max(m.outside_envelope_share for m in every) == 0),
-    ]
+    checks = ride_targets(every)
     lines += [f"  [{'met' if ok else 'NOT MET'}] {label}" for label, ok in checks]
     lines.append("per case: settled max mean / worst, settled rms mean (m/s)")
     for name, ms in by_case.items():

@@ -31,6 +31,7 @@ __all__ = [
     "FleetRun",
     "controller_factory",
     "median",
+    "ride_targets",
     "ride_trace",
     "run_on_car",
     "simulate_on_car",
@@ -162,3 +163,24 @@ def median(values: list[float]) -> float:
     """The median of the finite values (NaN if none)."""
     finite = [v for v in values if math.isfinite(v)]
     return float(np.median(finite)) if finite else math.nan
+
+
+def ride_targets(metrics: list[RideMetrics]) -> list[tuple[str, bool]]:
+    """Issue 11's targets that hold run by run, judged on the worst of ``metrics`` (finite
+    values; none at all is not met): settled error, settled rms, envelope, p99 jerk,
+    overshoot. The fleet benchmark adds the nominal car's peak and the baseline comparison."""
+
+    def holds(values: list[float], limit: float) -> bool:
+        w = worst(values)
+        return math.isfinite(w) and w <= limit
+
+    return [
+        ("settled error <= 0.25 m/s", holds([m.settled_max_mps for m in metrics], 0.25)),
+        ("settled rms <= 0.04 m/s", holds([m.settled_rms_mps for m in metrics], 0.04)),
+        (
+            "0 % of time outside the envelope",
+            holds([m.outside_envelope_share for m in metrics], 0.0),
+        ),
+        ("p99 jerk <= 4.5 m/s³", holds([m.jerk_p99_mps3 for m in metrics], 4.5)),
+        ("overshoot <= 0.3 m/s", holds([m.overshoot_mps for m in metrics], 0.3)),
+    ]

@@ -312,3 +312,20 @@ def test_a_short_closed_loop_run_engages_within_the_cars_gate() -> None:
     per_tick = car.rate_limit_nm_per_s * config.loop.tick_s
     engaged = [r.result.command.torque_nm for r in rows if r.result.state is GateState.ENGAGED]
     assert max(abs(b - a) for a, b in itertools.pairwise(engaged)) <= per_tick + 1e-9
+
+
+def test_ride_targets_judge_the_worst_run() -> None:
+    """The per-run targets both fleet benchmarks print (sim.fleet_runs.ride_targets): one run
+    over a bound fails that target alone."""
+    import dataclasses
+
+    from sim.fleet import fleet_drive, get_car
+    from sim.fleet_runs import ride_targets, run_on_car
+
+    car = get_car("nominal")
+    good = run_on_car("rpic", car, fleet_drive(car)).metrics
+    assert all(ok for _, ok in ride_targets([good]))
+    bad = dataclasses.replace(good, settled_rms_mps=0.05)
+    verdict = dict(ride_targets([good, bad]))
+    assert not verdict["settled rms <= 0.04 m/s"]
+    assert sum(not ok for ok in verdict.values()) == 1
