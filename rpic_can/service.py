@@ -26,6 +26,8 @@ import contextlib
 import gc
 import logging
 import math
+import socket
+import struct
 import sys
 import threading
 import time
@@ -69,6 +71,7 @@ __all__ = [
     "open_bus",
     "preflight",
     "receive_filters",
+    "socket_drops",
 ]
 
 log = logging.getLogger("rpic_can.service")
@@ -254,6 +257,31 @@ def open_bus(config: ServiceConfig, link: SecureLink | None = None) -> can.BusAB
             f"cannot open the CAN bus (interface {bus.interface!r}, channel {bus.channel!r}): "
             f"{error}"
         ) from error
+
+
+SO_MEMINFO = 55
+"""Linux's ``SO_MEMINFO`` socket option (<asm-generic/socket.h>; Python's socket module does
+not name it): an array of the socket's memory counters, ``SK_MEMINFO_VARS`` u32 values."""
+SK_MEMINFO_VARS = 9
+SK_MEMINFO_DROPS = 8
+"""Index of ``sk_drops`` in ``SO_MEMINFO``'s array (<linux/sock_diag.h>): frames the kernel
+dropped at the socket because its receive queue was full."""
+
+
+def socket_drops(bus: can.BusABC) -> int | None:
+    """Frames the kernel dropped at ``bus``'s socket because its receive queue was full (the
+    reader did not keep up), or None when that cannot be known: a bus without a kernel socket
+    (python-can's virtual bus, other interfaces) or a kernel without ``SO_MEMINFO``."""
+    sock = getattr(bus, "socket", None)
+    if not isinstance(sock, socket.socket):
+        return None
+    try:
+        raw = sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * SK_MEMINFO_VARS)
+    except OSError:
+        return None
+    if len(raw) < 4 * SK_MEMINFO_VARS:
+        return None
+    return int(struct.unpack_from(f"={SK_MEMINFO_VARS}I", raw)[SK_MEMINFO_DROPS])
 
 
 def preflight(config: ServiceConfig) -> list[str]:
@@ -735,6 +763,7 @@ class CruiseService:
             log.exception("telemetry did not close cleanly")
         with contextlib.suppress(NotImplementedError, can.CanError):
             self.bus.flush_tx_buffer()
+        dropped_at_socket = socket_drops(self.bus)
         if self._own_bus:
             self.bus.shutdown()
         log.info("%s after %d ticks, %d overruns", why, self.stats.ticks, self.stats.overruns)
@@ -742,3 +771,9 @@ class CruiseService:
         totals = self.receiver.counters().totals
         verdicts = ", ".join(f"{why}={count}" for why, count in sorted(totals.items()) if count)
         log.info("received frames by verdict: %s", verdicts or "none received")
+        if dropped_at_socket:
+            log.warning(
+                "the kernel dropped %d frames at the bus socket: its receive queue was full "
+                "(the reader thread did not keep up)",
+                dropped_at_socket,
+            )

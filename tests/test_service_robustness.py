@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -333,3 +334,69 @@ def test_the_daemon_streams_its_wheel_calibration_to_telemetry(tmp_path: Path) -
         np.testing.assert_allclose(scalars(data[f"/calibration/scale/{wheel}"]), 100 * (scale - 1))
         np.testing.assert_allclose(scalars(data[f"/calibration/slip/{wheel}"]), 100 * slip)
     assert "/calibration/scale/GNSS" not in data
+
+
+class _SocketBus:
+    """A stand-in for python-can's SocketcanBus: only its kernel ``socket`` attribute."""
+
+    def __init__(self, sock: object) -> None:
+        self.socket = sock
+
+
+def test_the_frames_the_kernel_dropped_at_a_full_socket_are_counted() -> None:
+    """SO_MEMINFO's drop count, read from a real socket whose receive queue overflowed (a UDP
+    socket: this host's kernel has no CAN; a CAN_RAW socket counts its drops the same way)."""
+    from rpic_can.service import socket_drops
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        rx.bind(("127.0.0.1", 0))
+        assert socket_drops(_SocketBus(rx)) == 0  # type: ignore[arg-type]
+        for _ in range(500):
+            tx.sendto(b"x" * 16, rx.getsockname())
+        dropped = socket_drops(_SocketBus(rx))  # type: ignore[arg-type]
+        received = 0
+        rx.setblocking(False)
+        while True:
+            try:
+                rx.recv(64)
+            except BlockingIOError:
+                break
+            received += 1
+        assert dropped is not None and dropped > 0 and received + dropped == 500
+    finally:
+        rx.close()
+        tx.close()
+    assert socket_drops(_SocketBus(None)) is None  # type: ignore[arg-type]
+    virtual = can.Bus(interface="virtual", channel=_channel("drops"))
+    try:
+        assert socket_drops(virtual) is None
+    finally:
+        virtual.shutdown()
+
+
+def test_the_stop_log_says_how_many_frames_the_kernel_dropped_at_the_socket(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """The daemon reads its socket's drop count before it closes the bus and warns of any."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    channel = _channel("socket-drops")
+    config = parse_config({"bus": {"interface": "virtual", "channel": channel}})
+    service = CruiseService(config, notifier=Notifier({}))
+    try:
+        rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        rx.bind(("127.0.0.1", 0))
+        for _ in range(500):
+            tx.sendto(b"x" * 16, rx.getsockname())
+        service.bus.socket = rx  # type: ignore[attr-defined]  # as SocketcanBus has
+        with caplog.at_level(logging.INFO, logger="rpic_can.service"):
+            service.run(0.2)
+    finally:
+        rx.close()
+        tx.close()
+    line = next(r for r in caplog.records if "dropped" in r.getMessage())
+    assert line.levelno == logging.WARNING
+    assert re.match(r"the kernel dropped [1-9]\d* frames at the bus socket", line.getMessage())
