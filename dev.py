@@ -151,10 +151,12 @@ VCAN_VM = ROOT / "tools" / "vcan_vm.py"
 VM_UNAVAILABLE = 120
 HIL_ARTIFACTS = ROOT / "out" / "hil"
 """Each HIL test's logs (daemon, vehicle, attacker, candump, truth) after ``dev.py hil``."""
-HIL_VM_S = "2400"
-"""The VM's limit for the whole vcan suite (s after boot): about 800 s on a quiet 2-core host;
-``$RPIC_CAN_HIL_VM_TIMEOUT_S`` sets another (a loaded host can need three times as long). Each
-test's own budget (tests/hil/harness.py) says which one a starved VM could not finish."""
+HIL_VM_S = "3600"
+"""The VM's limit for the whole vcan suite (s after boot): about 800 s on a quiet 2-core host,
+1766 s on the loaded landing host of 2026-12-23; a test that failed on a starved VM runs again
+(tests/hil/harness.py's RERUNS, only until its RERUN_UNTIL_S, so that the last one ends before
+this limit). ``$RPIC_CAN_HIL_VM_TIMEOUT_S`` sets another. Each test's own budget says which one
+a starved VM could not finish."""
 COMPILED_FOR_THE_VM = ("rpic_can", "sim", "tests", "tools")
 HIL_PYTEST = (
     "-m",

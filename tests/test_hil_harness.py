@@ -1,24 +1,32 @@
-"""The HIL harness's starvation verdict (issue 13): a loaded VM fails a drive with a message
-that says it was starved, from the daemon's own loop records or from the test's time budget
-running out, not with a tracking error or pytest-timeout's stack dump."""
+"""The HIL harness's starvation verdict (issue 13): a drive that fails on a loaded VM is reported
+as starved, from the daemon's and the car's own records or from the test's time budget running
+out, not as a tracking error or pytest-timeout's stack dump; and it runs again while the
+session has time. A drive that met every check on a busy VM passed."""
 
 from __future__ import annotations
 
 import sys
+import textwrap
 from pathlib import Path
 
 import pytest
 from hil import harness
 from hil.harness import (
+    RERUN_UNTIL_S,
+    STARVED,
     TEST_BUDGET_S,
     Budget,
     Process,
-    assert_not_starved,
+    Witness,
+    backlog_drops,
     car_starvation,
     lost_frames,
     read_truth,
+    rerun_when_starved,
     starvation,
 )
+
+pytest_plugins = ("pytester",)
 
 SLEEPER = [sys.executable, "-c", "import time; print('up', flush=True); time.sleep(60)"]
 
@@ -26,7 +34,9 @@ SLEEPER = [sys.executable, "-c", "import time; print('up', flush=True); time.sle
 def test_a_daemon_that_kept_its_deadlines_was_not_starved() -> None:
     assert starvation("INFO rpic_can.service: stopped after 600 ticks, 0 overruns\n") is None
     assert starvation("stopped after 600 ticks, 3 overruns") is None  # 0.5 %: not starved
-    assert_not_starved("stopped after 600 ticks, 0 overruns")
+    witness = Witness()
+    witness.saw("stopped after 600 ticks, 0 overruns")
+    assert witness.why() is None
 
 
 def test_skipped_deadlines_or_a_latched_overrun_fault_say_starved() -> None:
@@ -36,8 +46,9 @@ def test_skipped_deadlines_or_a_latched_overrun_fault_say_starved() -> None:
     assert starvation("after 300 ticks, 4 overruns\nafter 300 ticks, 4 overruns") is not None
     late = "ERROR rpic_can.service: state ENGAGED -> FAULT: loop_overrun (612 ms late)"
     assert "LOOP_OVERRUN latched" in (starvation(late) or "")
-    with pytest.raises(pytest.fail.Exception, match="the VM was starved, not the controller"):
-        assert_not_starved("stopped after 500 ticks, 100 overruns")
+    witness = Witness()
+    witness.saw("stopped after 500 ticks, 100 overruns")
+    assert witness.why() == "the daemon skipped 100 of 600 deadlines"
 
 
 QUIET = (
@@ -58,12 +69,15 @@ def test_frames_dropped_for_their_counters_say_the_bus_lost_or_reordered_them() 
     assert why is not None and "dropped 6 of the car's frames" in why
     # a restarted daemon: both processes' lines count
     assert "dropped 8 " in (lost_frames(LOADED + "received frames by verdict: counter=2\n") or "")
-    assert_not_starved(QUIET, counters_are_the_cars=True)
+    witness = Witness()
+    witness.saw(QUIET, counters_are_the_cars=True)
+    assert witness.why() is None
     # 4 skipped deadlines of 1133 are not starvation by themselves, and a drive in which an
     # attacker breaks counters on purpose is not judged by them
-    assert_not_starved(LOADED)
-    with pytest.raises(pytest.fail.Exception, match="VM was starved.*out of order"):
-        assert_not_starved(LOADED, counters_are_the_cars=True)
+    witness.saw(LOADED)
+    assert witness.why() is None
+    witness.saw(LOADED, counters_are_the_cars=True)
+    assert "out of order" in (witness.why() or "")
 
 
 def test_the_budget_is_below_pytests_own_timeout() -> None:
@@ -143,7 +157,7 @@ def test_a_car_that_ran_in_real_time_was_not_starved() -> None:
 def test_a_car_whose_world_fell_behind_real_time_says_starved(tmp_path: Path) -> None:
     """The loaded run's car (one CPU burner beside the VM): 0.23 s behind at the median. Its
     ride measured +2.31 m/s² against the envelope's 2.1, which blamed the controller; now the
-    truth log itself fails, saying the VM was starved."""
+    witness, handed the truth log, says the VM was starved."""
     why = car_starvation(_truth([0.0] * 900 + [0.3] * 100))
     assert why is not None and "100 of its 1000 steps" in why and "0.30 s" in why
     path = tmp_path / "truth.csv"
@@ -152,5 +166,135 @@ def test_a_car_whose_world_fell_behind_real_time_says_starved(tmp_path: Path) ->
         "time_s,speed_mps,monotonic_s\n"
         + "".join(f"{r['time_s']},{r['speed_mps']},{r['monotonic_s']}\n" for r in rows)
     )
-    with pytest.raises(pytest.fail.Exception, match="the VM was starved.*car's own truth"):
-        read_truth(path)
+    assert [r["monotonic_s"] for r in read_truth(path)] == [r["monotonic_s"] for r in rows]
+    witness = Witness()
+    witness.saw("stopped after 600 ticks, 0 overruns", path)
+    assert "the simulated car ran more than 100 ms behind real time on 10 of its 20" in (
+        witness.why() or ""
+    )
+    witness.saw("stopped after 600 ticks, 0 overruns", tmp_path / "never-written.csv")
+    assert witness.why() is None  # a car that never started has no truth to judge
+
+
+def test_frames_the_kernel_dropped_say_starved() -> None:
+    """Lost before the daemon could judge them: at its full socket (its stop log's warning), or
+    from the kernel's receive backlog while the drive ran (softnet_stat, before and after)."""
+    full = "the kernel dropped 38 frames at the bus socket: its receive queue was full (...)"
+    assert "dropped 38 frames at the daemon's socket" in (starvation(full) or "")
+    counts = iter([10, 13])
+    witness = Witness(backlog=lambda: next(counts))
+    witness.saw("stopped after 600 ticks, 0 overruns")
+    assert "dropped 3 frames from its receive backlog" in (witness.why() or "")
+    quiet = Witness(backlog=lambda: 10)
+    quiet.saw("stopped after 600 ticks, 0 overruns")
+    assert quiet.why() is None
+    unknown = Witness(backlog=lambda: None)  # no /proc/net/softnet_stat: no verdict from it
+    unknown.saw("stopped after 600 ticks, 0 overruns")
+    assert unknown.why() is None
+    assert isinstance(backlog_drops(), int)  # this host's kernel has the file
+
+
+def test_a_failure_is_run_again_only_when_the_vm_was_starved_and_the_session_has_time() -> None:
+    quiet, starved = Witness(), Witness()
+    starved.saw("stopped after 500 ticks, 100 overruns")
+    said = pytest.fail.Exception(f"{STARVED}: still waiting for the daemon")
+    plain = AssertionError("max 2.4, rms 0.5")
+    assert rerun_when_starved(said, quiet, 10.0)
+    assert rerun_when_starved(plain, starved, 10.0)  # the check failed on a starved drive
+    assert not rerun_when_starved(plain, quiet, 10.0)  # a real failure: final at once
+    assert not rerun_when_starved(None, quiet, 10.0)
+    assert not rerun_when_starved(said, starved, RERUN_UNTIL_S)  # no time left for one more
+
+
+def test_the_last_rerun_ends_before_the_vms_own_limit() -> None:
+    sys.path.insert(0, str(Path(__file__).parents[1]))
+    try:
+        import dev
+    finally:
+        sys.path.pop(0)
+    assert float(dev.HIL_VM_S) >= RERUN_UNTIL_S + TEST_BUDGET_S + 60.0
+
+
+CONFTEST = """
+import hil.conftest as hil
+from hil.conftest import (
+    keep_artifacts, pytest_collection_modifyitems, pytest_runtest_makereport,
+    pytest_sessionstart, pytest_terminal_summary, witness,
+)
+hil.RERUN_DELAY_S = 0.0
+"""
+
+DRIVES = """
+import pytest
+from pathlib import Path
+
+def attempt(name):
+    path = Path(name)
+    n = int(path.read_text()) + 1 if path.exists() else 1
+    path.write_text(str(n))
+    return n
+
+@pytest.mark.vcan
+def test_budget_starved_once():
+    if attempt("a") == 1:
+        pytest.fail("the VM was starved: still waiting for the daemon", pytrace=False)
+
+@pytest.mark.vcan
+def test_check_failed_on_a_starved_drive(witness):
+    n = attempt("b")
+    overruns = 100 if n < 3 else 0
+    witness.saw(f"stopped after 500 ticks, {overruns} overruns")
+    assert n == 3, "max 2.4 m/s"
+
+@pytest.mark.vcan
+def test_a_real_failure(witness):
+    attempt("c")
+    witness.saw("stopped after 600 ticks, 0 overruns")
+    assert False, "max 2.4 m/s"
+
+@pytest.mark.vcan
+def test_starved_every_time(witness):
+    attempt("d")
+    witness.saw("stopped after 500 ticks, 100 overruns")
+    assert False, "max 2.4 m/s"
+
+@pytest.mark.vcan
+def test_passed_on_a_starved_drive(witness):
+    witness.saw("stopped after 500 ticks, 100 overruns")
+"""
+
+
+def test_the_vcan_suite_runs_a_starved_test_again_and_a_failed_check_once(
+    pytester: pytest.Pytester, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The HIL conftest's own hooks in a pytest of their own (the bus check left out)."""
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parent))
+    artifacts = pytester.path / "artifacts"
+    monkeypatch.setenv("RPIC_CAN_HIL_ARTIFACTS", str(artifacts))
+    pytester.makeini("[pytest]\nmarkers =\n    vcan: a drive on the bus\n")
+    pytester.makeconftest(textwrap.dedent(CONFTEST))
+    pytester.makepyfile(test_drives=textwrap.dedent(DRIVES))
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-rA")
+    outcomes = result.parseoutcomes()
+    assert {k: outcomes.get(k) for k in ("passed", "failed", "rerun")} == {
+        "passed": 3,
+        "failed": 2,
+        "rerun": 5,
+    }, result.stdout.str()
+    assert [(pytester.path / n).read_text() for n in "abcd"] == ["2", "3", "1", "3"]
+    kept = sorted(p.name for p in artifacts.iterdir())
+    assert kept[:3] == [
+        "test_a_real_failure",
+        "test_budget_starved_once",
+        "test_budget_starved_once.rerun1",
+    ], kept
+    result.stdout.fnmatch_lines(
+        [
+            "*vcan drives that passed every check on a starved VM*",
+            "test_drives.py::test_passed_on_a_starved_drive: the daemon skipped 100 of 600*",
+            "FAILED test_drives.py::test_a_real_failure*",
+        ]
+    )
+    result.stdout.fnmatch_lines(
+        ["*the VM was starved, not the controller at fault: the daemon skipped 100 of 600*"]
+    )

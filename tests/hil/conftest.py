@@ -17,23 +17,29 @@ frames as :class:`CandumpFrame` (all recorders are stopped at teardown; the raw 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import shutil
 import signal
 import socket
 import subprocess
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from pathlib import Path
 
 import pytest
 
-from hil.harness import Budget, begin_test
+from hil.harness import RERUNS, STARVED, Budget, Witness, begin_test, rerun_when_starved
 
 CHANNEL_ENV = "RPIC_CAN_VCAN_CHANNEL"
 ARTIFACTS_ENV = "RPIC_CAN_HIL_ARTIFACTS"  # dev.py hil: out/hil (copied back from the VM)
 CAN_UTILS = ("candump", "cansend", "cangen")
 RCVLIST = Path("/proc/net/can/rcvlist_all")
+RERUN_DELAY_S = 10.0
+"""Pause before a starved test runs again, for a burst of load on the host to pass."""
+WITNESS = pytest.StashKey[Witness]()
+SESSION_START = pytest.StashKey[float]()
+PASSED_STARVED = pytest.StashKey[list[str]]()
 
 
 def vcan_channel() -> str:
@@ -78,6 +84,62 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     if in_ci():
         pytest.fail(f"CI=true and the vcan bus is unavailable: {reason}", pytrace=False)
     pytest.skip(reason)
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    session.config.stash[SESSION_START] = time.monotonic()
+    session.config.stash[PASSED_STARVED] = []
+
+
+def _rerun_condition(item: pytest.Item, error: BaseException | None = None) -> bool:
+    """pytest-rerunfailures' condition for one vcan test (:func:`rerun_when_starved`)."""
+    started = item.config.stash.get(SESSION_START, time.monotonic())
+    witness = item.stash.get(WITNESS, Witness())
+    return rerun_when_starved(error, witness, time.monotonic() - started)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Every vcan test whose failure the VM's starvation explains runs again, up to RERUNS
+    times (pytest-rerunfailures; the summary counts them as "rerun"); any other failure is
+    final at once."""
+    for item in items:
+        if item.get_closest_marker("vcan") is not None:
+            condition = functools.partial(_rerun_condition, item)
+            item.add_marker(
+                pytest.mark.flaky(reruns=RERUNS, reruns_delay=RERUN_DELAY_S, condition=condition)
+            )
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(
+    item: pytest.Item, call: pytest.CallInfo[None]
+) -> Generator[None, pytest.TestReport, pytest.TestReport]:
+    """A drive's check that failed on a starved VM is reported with what its witness saw; a
+    drive that passed although the VM starved it is listed at the end of the session."""
+    report = yield
+    witness = item.stash.get(WITNESS, None)
+    why = witness.why() if witness is not None and report.when == "call" else None
+    if why is not None and report.failed:
+        report.sections.append(
+            (
+                STARVED,
+                f"{STARVED}, not the controller at fault: {why} (counted from the daemon's and "
+                "the car's own records); the check above failed on that drive, and the test "
+                "runs again while the session has time (conftest); run the vcan suite on a less "
+                "loaded host",
+            )
+        )
+    elif why is not None and report.passed:
+        item.config.stash[PASSED_STARVED].append(f"{item.nodeid}: {why}")
+    return report
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    passed = terminalreporter.config.stash.get(PASSED_STARVED, [])
+    if passed:
+        terminalreporter.section("vcan drives that passed every check on a starved VM")
+        for line in passed:
+            terminalreporter.write_line(line)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -181,18 +243,29 @@ class CandumpRecorder:
 def keep_artifacts(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[None]:
     """After each test, copy its temporary directory (daemon, vehicle and attacker logs, the
     candump log, ground truth) to ``$RPIC_CAN_HIL_ARTIFACTS/<test name>`` when that is set: in
-    the VM the test's own /tmp is gone when the guest powers off. Autouse, so it is torn down
-    after the recorders have stopped."""
+    the VM the test's own /tmp is gone when the guest powers off. A rerun's go to
+    ``<test name>.rerunN``. Autouse, so it is torn down after the recorders have stopped."""
     yield
     root = os.environ.get(ARTIFACTS_ENV, "").strip()
     if root:
-        shutil.copytree(tmp_path, Path(root) / request.node.name, dirs_exist_ok=True)
+        reruns = getattr(request.node, "execution_count", 1) - 1  # pytest-rerunfailures' count
+        name = request.node.name + (f".rerun{reruns}" if reruns > 0 else "")
+        shutil.copytree(tmp_path, Path(root) / name, dirs_exist_ok=True)
 
 
 @pytest.fixture(autouse=True)
 def hil_budget() -> Budget:
     """Each test's own time budget for its processes (hil/harness.py)."""
     return begin_test()
+
+
+@pytest.fixture
+def witness(request: pytest.FixtureRequest) -> Witness:
+    """This drive's :class:`Witness` (hil/harness.py): hand it the daemon's log and the truth
+    CSV once the processes have stopped, before the first check."""
+    seen = Witness()
+    request.node.stash[WITNESS] = seen
+    return seen
 
 
 @pytest.fixture

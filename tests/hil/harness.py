@@ -38,6 +38,10 @@ TEST_BUDGET_S = 540.0
 pytest's 600 s per-test timeout (pyproject.toml), so a test on a starved VM fails saying so and
 what took how long, not with pytest-timeout's stack dump of a wait."""
 
+STARVED = "the VM was starved"
+"""How every failure that the VM's starvation explains begins (the explicit checks in the tests, the
+budget's, and the witness's verdict on a failed drive): the HIL conftest reruns those tests."""
+
 # Tracking tolerance against the shaped reference, on the settled ticks (sim.metrics: engaged, 3 s
 # after an engagement or a set-speed change). The paper's cruise run (Fig. 5-6: a 5 -> 15 step under
 # disturbances w in [-1, 0.01] per step) settles into a band of about +-1 of its set point, with
@@ -106,7 +110,7 @@ class Budget:
     def starved(self, waiting_for: str, waited_s: float) -> NoReturn:
         done = ", ".join(f"{step} in {took:.0f} s" for step, took in self.steps) or "nothing"
         pytest.fail(
-            f"the VM was starved: still waiting for {waiting_for} after {waited_s:.0f} s when "
+            f"{STARVED}: still waiting for {waiting_for} after {waited_s:.0f} s when "
             f"this test's {self.total_s:.0f} s were spent (before that: {done}). On a quiet VM "
             "each process starts in well under a minute (docs/vcan-vm.md); run the vcan suite "
             "on a less loaded host.",
@@ -326,7 +330,8 @@ def starvation(log: str, *, counters_are_the_cars: bool = False) -> str | None:
     """Why the daemon's own records say the VM starved it, or None: deadlines it skipped
     (overruns, from its "stopped after N ticks, M overruns" lines) beyond STARVED_SHARE, a
     LOOP_OVERRUN fault, or (``counters_are_the_cars``: no one but the car breaks alive counters
-    in this drive) frames the bus lost or reordered (:func:`lost_frames`)."""
+    in this drive) frames the bus lost or reordered (:func:`lost_frames`), or frames the kernel
+    dropped at the daemon's full socket (its stop log's warning)."""
     counts = [(int(t), int(o)) for t, o in re.findall(r"after (\d+) ticks, (\d+) overruns", log)]
     ticks, overruns = sum(t for t, _ in counts), sum(o for _, o in counts)
     reasons = []
@@ -337,7 +342,29 @@ def starvation(log: str, *, counters_are_the_cars: bool = False) -> str | None:
     lost = lost_frames(log) if counters_are_the_cars else None
     if lost is not None:
         reasons.append(lost)
+    at_socket = sum(int(n) for n in re.findall(r"the kernel dropped (\d+) frames at the bus", log))
+    if at_socket:
+        reasons.append(
+            f"the kernel dropped {at_socket} frames at the daemon's socket, its receive queue "
+            "full: the daemon's reader thread was not given the CPU"
+        )
     return "; ".join(reasons) or None
+
+
+SOFTNET_STAT = Path("/proc/net/softnet_stat")
+
+
+def backlog_drops() -> int | None:
+    """Frames (packets) the kernel has dropped from its per-CPU receive backlogs since boot
+    (``/proc/net/softnet_stat``'s second column, summed over the CPUs), or None without it. A
+    vcan frame sent waits there for the receiving softirq; a vCPU the host does not run lets
+    the backlog overflow (``net.core.netdev_max_backlog``), and the frame is lost for every
+    receiver, candump included."""
+    try:
+        lines = SOFTNET_STAT.read_text().splitlines()
+    except OSError:
+        return None
+    return sum(int(line.split()[1], 16) for line in lines if len(line.split()) > 1)
 
 
 def lost_frames(log: str) -> str | None:
@@ -356,19 +383,6 @@ def lost_frames(log: str) -> str | None:
         f"the daemon dropped {dropped} of the car's frames for a broken alive counter: the VM's "
         "bus lost them or delivered them out of order"
     )
-
-
-def assert_not_starved(log: str, *, counters_are_the_cars: bool = False) -> None:
-    """Fail first, and say so, when the VM did not give the daemon its deadlines: the drive's
-    tracking, envelope and frame timing cannot be judged then (a loaded host starves the
-    emulated CPU), and an error about them would blame the controller.
-    ``counters_are_the_cars``: see :func:`starvation`."""
-    why = starvation(log, counters_are_the_cars=counters_are_the_cars)
-    if why is not None:
-        pytest.fail(
-            f"the VM was starved, not the controller at fault: {why} (counted from the "
-            f"daemon's own records); run the vcan suite on a less loaded host\n{log}"
-        )
 
 
 def assert_holds(speeds: list[float], set_speed: float, why: str) -> None:
@@ -409,16 +423,70 @@ def car_starvation(truth: list[dict[str, float]]) -> str | None:
 
 
 def read_truth(path: Path) -> list[dict[str, float]]:
-    """The car's truth log. Fails first, saying the VM was starved, when the car's own clock
-    says its world ran behind real time (:func:`car_starvation`): every judgement of a drive
-    rests on a car that ran in real time."""
+    """The car's truth log, one dict per row (every field a float)."""
     with path.open(encoding="utf-8") as src:
-        truth = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(src)]
-    why = car_starvation(truth)
-    if why is not None:
-        pytest.fail(
-            f"the VM was starved, not the controller at fault: {why} (counted from the car's "
-            "own truth log); run the vcan suite on a less loaded host",
-            pytrace=False,
-        )
-    return truth
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(src)]
+
+
+RERUNS = 2
+"""How many times a HIL test whose failure the VM's starvation explains is run again."""
+
+RERUN_UNTIL_S = 3000.0
+"""A rerun starts only this long (s) into the vcan session: one more test (TEST_BUDGET_S, then
+its report) must end before the VM's own limit (dev.py's HIL_VM_S), or the whole suite's result
+would be lost to that timeout."""
+
+
+class Witness:
+    """What one HIL drive leaves to tell whether the VM starved it: the daemon's log and the
+    car's truth log (:func:`starvation`, :func:`car_starvation`).
+
+    A test hands them over with :meth:`saw` as soon as its processes have stopped, and then
+    judges the drive. The witness is asked only when a check fails: a drive on a busy VM that
+    still met every check passed, a failed one is reported with the VM's starvation beside the
+    check that failed (conftest), and run again (:func:`rerun_when_starved`)."""
+
+    def __init__(self, backlog: Callable[[], int | None] = backlog_drops) -> None:
+        self._log: str | None = None
+        self._truth_csv: Path | None = None
+        self._counters_are_the_cars = False
+        self._backlog = backlog
+        self._backlog_before = backlog()
+        self._backlog_dropped: int | None = None
+
+    def saw(
+        self, log: str, truth_csv: Path | None = None, *, counters_are_the_cars: bool = False
+    ) -> None:
+        """The drive's daemon log and, when a car drove, its truth CSV.
+        ``counters_are_the_cars``: see :func:`starvation`."""
+        self._log, self._truth_csv = log, truth_csv
+        self._counters_are_the_cars = counters_are_the_cars
+        after = self._backlog()
+        if after is not None and self._backlog_before is not None:
+            self._backlog_dropped = after - self._backlog_before
+
+    def why(self) -> str | None:
+        """Why the daemon's or the car's own records, or the kernel's count of the frames its
+        receive backlog dropped during the drive, say the VM starved this drive, or None."""
+        reasons = []
+        if self._backlog_dropped:
+            reasons.append(
+                f"the VM's kernel dropped {self._backlog_dropped} frames from its receive "
+                "backlog during the drive (/proc/net/softnet_stat): they never reached a socket"
+            )
+        if self._log is not None:
+            reasons.append(starvation(self._log, counters_are_the_cars=self._counters_are_the_cars))
+        if self._truth_csv is not None:
+            try:
+                truth = read_truth(self._truth_csv)
+            except (OSError, ValueError):
+                truth = []  # a car that never started, or was killed mid-row: no verdict
+            reasons.append(car_starvation(truth))
+        return "; ".join(r for r in reasons if r) or None
+
+
+def rerun_when_starved(error: BaseException | None, witness: Witness, session_s: float) -> bool:
+    """Whether a failed HIL test is run again: its failure says the VM was starved (STARVED),
+    or its witness says so, and the session is ``session_s`` in, before RERUN_UNTIL_S."""
+    said = error is not None and STARVED in str(error)
+    return (said or witness.why() is not None) and session_s < RERUN_UNTIL_S

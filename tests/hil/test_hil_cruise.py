@@ -16,11 +16,12 @@ import pytest
 
 from hil.harness import (
     START_TIMEOUT_S,
+    STARVED,
     TICK_S,
     TRACK_MAX_MPS,
     TRACK_RMS_MPS,
     Process,
-    assert_not_starved,
+    Witness,
     kill_leftovers,
     read_truth,
     replay_journal,
@@ -69,7 +70,7 @@ def percentile(values: list[float], q: float) -> float:
 
 @pytest.mark.vcan
 def test_cruise_on_a_real_bus_with_separate_processes(
-    tmp_path: Path, channel: str, candump_recorder: Callable[[], object]
+    tmp_path: Path, channel: str, candump_recorder: Callable[[], object], witness: Witness
 ) -> None:
     """Engage at about 5 m/s; set-speed steps up and down, a hill and a heavier load the service
     is not told about; the car tracks the shaped reference, torque frames come at the
@@ -87,8 +88,8 @@ def test_cruise_on_a_real_bus_with_separate_processes(
         kill_leftovers(daemon, vehicle)
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(daemon.lines)
+    witness.saw(log, truth_csv)
     assert daemon_rc == 0, log
-    assert_not_starved(log)
     assert "STANDBY -> ENGAGED (engage)" in log, log
 
     codec = Codec()
@@ -125,8 +126,14 @@ def test_cruise_on_a_real_bus_with_separate_processes(
     skipped = sum(b - a - 1 for a, b in itertools.pairwise(ks))
     over = sorted(gaps)[-5:]
     print(f"cruise: {len(gaps)} gaps, largest {[round(g, 3) for g in over]} s; skipped {skipped}")
-    assert skipped == 0, f"the VM was starved: the daemon skipped {skipped} deadlines"
-    assert max(gaps) < 2 * TICK_S, f"gaps over two periods: {[g for g in gaps if g >= 2 * TICK_S]}"
+    assert skipped == 0, f"{STARVED}: the daemon skipped {skipped} deadlines"
+    # With no deadline skipped, a frame more than a period late is a tick the loop started on
+    # time and could not finish in time: in the emulated VM the host's scheduler decides that
+    # (DESIGN.md section 6: timing is judged natively, by benchmarks/bench_service.py).
+    assert max(gaps) < 2 * TICK_S, (
+        f"{STARVED}, or the daemon stalled within a tick: no deadline skipped, but gaps over "
+        f"two periods on the bus: {[g for g in gaps if g >= 2 * TICK_S]}"
+    )
 
     # The status frame reports engaged with all five sensors trusted at times.
     assert any(s.signals["STATE"] == 2 for s in status)

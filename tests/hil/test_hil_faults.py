@@ -15,11 +15,12 @@ import pytest
 
 from hil.harness import (
     START_TIMEOUT_S,
+    STARVED,
     STEADY_SCRIPT,
     TICK_S,
     Process,
+    Witness,
     assert_holds,
-    assert_not_starved,
     kill_leftovers,
     read_truth,
     replay_journal,
@@ -52,7 +53,7 @@ CRC_FROM_S, CRC_FOR_S, CRC_RATE_HZ = 12.0, 10.0, 20.0
 
 @pytest.mark.vcan
 def test_compromised_wheel_bad_crc_frames_and_a_killed_vehicle_ecu(
-    tmp_path: Path, channel: str, candump_recorder: Callable[[], object]
+    tmp_path: Path, channel: str, candump_recorder: Callable[[], object], witness: Witness
 ) -> None:
     """A biased FL wheel is excluded and tracking holds; bad-CRC frames are dropped and counted;
     when the vehicle ECU dies the service disengages and keeps sending the inactive request."""
@@ -85,8 +86,8 @@ def test_compromised_wheel_bad_crc_frames_and_a_killed_vehicle_ecu(
         kill_leftovers(daemon, attacker, vehicle)
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(daemon.lines)
+    witness.saw(log, truth_csv)
     assert daemon_rc == 0, log
-    assert_not_starved(log)
 
     codec = Codec()
     torque_id = codec.spec("TORQUE_REQUEST").frame_id
@@ -157,7 +158,7 @@ WHEEL_STALE_S = 30 * 0.01  # hil_config: stale_periods 30 × the wheel frames' 1
 
 @pytest.mark.vcan
 def test_gnss_ramp_stopped_sensors_and_brake_on_a_real_bus(
-    tmp_path: Path, channel: str, candump_recorder: Callable[[], object]
+    tmp_path: Path, channel: str, candump_recorder: Callable[[], object], witness: Witness
 ) -> None:
     """A ramping GNSS is excluded; a stopped wheel message leaves the fusion and control goes on;
     the brake gives the inactive request on the next tick; all speed frames stopped give it
@@ -182,8 +183,8 @@ def test_gnss_ramp_stopped_sensors_and_brake_on_a_real_bus(
         kill_leftovers(daemon, vehicle)
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(daemon.lines)
+    witness.saw(log, truth_csv, counters_are_the_cars=True)
     assert daemon_rc == 0, log
-    assert_not_starved(log, counters_are_the_cars=True)
 
     codec = Codec()
     ids = {name: codec.spec(name).frame_id for name in codec_names()}
@@ -253,7 +254,7 @@ FLOOD_FROM_S, FLOOD_FOR_S, FLOOD_RATE_HZ, FLOOD_DRIVE_S = 14.0, 10.0, 4000.0, 30
 
 @pytest.mark.vcan
 def test_a_bus_flood_leaves_the_service_on_its_deadlines(
-    tmp_path: Path, channel: str, candump_recorder: Callable[[], object]
+    tmp_path: Path, channel: str, candump_recorder: Callable[[], object], witness: Witness
 ) -> None:
     """10 s of id 0x000 asked at 4000 frames/s (what a 500 kbit/s bus carries) while engaged:
     the service keeps its deadlines — it reports its overruns in the status frame, the journal
@@ -281,11 +282,12 @@ def test_a_bus_flood_leaves_the_service_on_its_deadlines(
         kill_leftovers(daemon, attacker, vehicle)
     frames = recorder.stop()  # type: ignore[attr-defined]
     log = "".join(daemon.lines)
+    witness.saw(log, truth_csv)
     assert daemon_rc == 0, log
     # The attacker floods for FLOOD_FOR_S of its own clock; what it takes beyond that to start
     # injecting and to exit is the VM's scheduling (quiet: well under a second).
     assert flood_end - t0 < FLOOD_DRIVE_S - 2, (
-        f"the VM was starved: the attacker's {FLOOD_FOR_S:g} s flood took "
+        f"{STARVED}: the attacker's {FLOOD_FOR_S:g} s flood took "
         f"{flood_end - flood_start:.1f} s and ended {flood_end - t0:.1f} s into the "
         f"{FLOOD_DRIVE_S:g} s drive; the flood must end 2 s before the drive does"
     )
@@ -302,7 +304,7 @@ def test_a_bus_flood_leaves_the_service_on_its_deadlines(
     # did not give its receivers the CPU (on a loaded host it kept 6213 of 40048, and the
     # daemon lost cruise-command frames with them), and nothing after this can be judged.
     assert flooded >= 0.25 * FLOOD_RATE_HZ * FLOOD_FOR_S, (
-        f"the VM was starved: candump, which only writes what it receives, kept {flooded} of "
+        f"{STARVED}: candump, which only writes what it receives, kept {flooded} of "
         f"the {sent} flood frames (a quiet VM keeps about 1650 a second)"
     )
 

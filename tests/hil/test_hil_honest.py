@@ -27,8 +27,8 @@ import pytest
 
 from hil.harness import (
     Process,
+    Witness,
     assert_holds,
-    assert_not_starved,
     kill_leftovers,
     read_truth,
     replay_journal,
@@ -63,7 +63,7 @@ def _trusted(entries: list[TickEntry], sensor: str) -> np.ndarray:
 
 @pytest.mark.vcan
 def test_honest_miscalibrated_sensors_curves_a_tunnel_and_a_lying_wheel(
-    tmp_path: Path, channel: str
+    tmp_path: Path, channel: str, witness: Witness
 ) -> None:
     journal = tmp_path / "journal.jsonl"
     extra = f"\n[compensation]\ngnss_latency_s = {HONEST_GNSS_LATENCY_S}\n"
@@ -79,8 +79,8 @@ def test_honest_miscalibrated_sensors_curves_a_tunnel_and_a_lying_wheel(
     finally:
         kill_leftovers(daemon, vehicle)
     log = "".join(daemon.lines)
+    witness.saw(log, truth_csv)
     assert daemon_rc == 0, log
-    assert_not_starved(log)
     assert "FAULT" not in log and "STANDBY -> ENGAGED (engage)" in log, log
     entries = [e for e in read_journal(journal) if isinstance(e, TickEntry)]
     truth = read_truth(truth_csv)

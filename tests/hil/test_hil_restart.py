@@ -17,8 +17,10 @@ from hil.harness import (
     ROOT,
     RPIC_CAN,
     START_TIMEOUT_S,
+    STARVED,
     STEADY_SCRIPT,
     TICK_S,
+    Witness,
     budget,
     hil_config,
     kill_leftovers,
@@ -60,7 +62,7 @@ def main_start_s(box: Sandbox) -> float:
 
 @pytest.mark.vcan
 def test_sigkilled_daemon_is_restarted_by_systemd(
-    tmp_path: Path, channel: str, candump_recorder: Callable[[], object]
+    tmp_path: Path, channel: str, candump_recorder: Callable[[], object], witness: Witness
 ) -> None:
     """SIGKILL mid-drive (no inactive request can be sent): the powertrain drops the stale
     request by its own timeout, systemd restarts the service after the unit's RestartSec
@@ -123,12 +125,13 @@ def test_sigkilled_daemon_is_restarted_by_systemd(
         shutil.copytree(directory, tmp_path / "systemd", dirs_exist_ok=True)
         shutil.rmtree(directory, ignore_errors=True)
     frames = recorder.stop()  # type: ignore[attr-defined]
+    witness.saw(log, truth_csv)
     why = f"daemon output:\n{log}\nruns: {results}"
 
     # systemd saw the kill for what it is and restarted after RestartSec (0.2 s).
     if any(r.startswith("watchdog ") for r in results):
         pytest.fail(
-            f"the VM was starved: a daemon's loop did not run for {WATCHDOG_S:g} s (systemd's "
+            f"{STARVED}: a daemon's loop did not run for {WATCHDOG_S:g} s (systemd's "
             f"watchdog killed it: {results}); run the vcan suite on a less loaded host\n{why}"
         )
     assert results == ["signal killed KILL", "success exited 0"], why
@@ -140,7 +143,7 @@ def test_sigkilled_daemon_is_restarted_by_systemd(
     systemctl_s = killed_at - kill_sent
     if earliest >= 0.2 + 2.0 and systemctl_s > STARVED_SYSTEMCTL_S:
         pytest.fail(
-            f"the VM was starved: restart {earliest:.3f}..{latest:.3f} s after the kill, and "
+            f"{STARVED}: restart {earliest:.3f}..{latest:.3f} s after the kill, and "
             f"`systemctl kill` alone took {systemctl_s:.2f} s (systemd itself was kept "
             f"waiting); run the vcan suite on a less loaded host\n{why}"
         )

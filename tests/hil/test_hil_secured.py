@@ -31,8 +31,8 @@ from hil.harness import (
     STEADY_SCRIPT,
     TICK_S,
     Process,
+    Witness,
     assert_holds,
-    assert_not_starved,
     kill_leftovers,
     read_truth,
     replay_journal,
@@ -68,11 +68,12 @@ CODEC = Codec()
 
 
 def attacked_drive(
-    tmp_path: Path, channel: str, kind: str, attack: str, secured: bool
+    tmp_path: Path, channel: str, kind: str, attack: str, secured: bool, witness: Witness
 ) -> tuple[list[TickEntry], list[dict[str, float]], Process, Process, Process, float]:
     """The hill drive with ``sim attack --kind KIND ATTACK`` from ATTACK_AT_S; the daemon's
     journal, the truth, the three processes (stopped) and the attack's start on
-    CLOCK_MONOTONIC (the clock of the journal's ``now_s`` and the truth's ``monotonic_s``), s."""
+    CLOCK_MONOTONIC (the clock of the journal's ``now_s`` and the truth's ``monotonic_s``), s.
+    ``witness`` is handed the daemon's log and the truth before anything is judged."""
     journal = tmp_path / "journal.jsonl"
     extra = ""
     vehicle_args: tuple[str, ...] = ()
@@ -99,16 +100,16 @@ def attacked_drive(
         assert vehicle.finish(DRIVE_S + 120) == 0
     finally:
         kill_leftovers(daemon, attacker, vehicle)
-    assert daemon_rc == 0, "".join(daemon.lines)
     # Forged and replayed frames are dropped before their counters are looked at (mac,
     # freshness); on the classic bus the spoofer breaks the genuine frames' counters on purpose.
-    assert_not_starved("".join(daemon.lines), counters_are_the_cars=secured)
+    witness.saw("".join(daemon.lines), truth_csv, counters_are_the_cars=secured)
+    assert daemon_rc == 0, "".join(daemon.lines)
     entries = [e for e in read_journal(journal) if isinstance(e, TickEntry)]
     return entries, read_truth(truth_csv), daemon, vehicle, attacker, attack_at
 
 
 def spoofed_drive(
-    tmp_path: Path, channel: str, secured: bool
+    tmp_path: Path, channel: str, secured: bool, witness: Witness
 ) -> tuple[list[TickEntry], list[dict[str, float]], Process, Process, Process, float]:
     """:func:`attacked_drive` with the spoofer on every message it can impersonate."""
     attack = (
@@ -117,7 +118,7 @@ def spoofed_drive(
     )
     # Classic: one behind each genuine frame (the next counter, taken); secured: three.
     attack += " --secured --copies 3" if secured else " --copies 1"
-    return attacked_drive(tmp_path, channel, "spoof", attack, secured)
+    return attacked_drive(tmp_path, channel, "spoof", attack, secured, witness)
 
 
 def sent_by(attacker: Process) -> int:
@@ -176,8 +177,10 @@ def assert_held_engaged(
 
 
 @pytest.mark.vcan
-def test_on_the_classic_bus_the_spoofers_lie_reaches_the_car(tmp_path: Path, channel: str) -> None:
-    entries, truth, _, _, attacker, spoof_at = spoofed_drive(tmp_path, channel, False)
+def test_on_the_classic_bus_the_spoofers_lie_reaches_the_car(
+    tmp_path: Path, channel: str, witness: Witness
+) -> None:
+    entries, truth, _, _, attacker, spoof_at = spoofed_drive(tmp_path, channel, False, witness)
     assert sent_by(attacker) > 0
     end = spoof_at + SPOOF_FOR_S
     # The car, fooled into believing it is slow and pushed by forged requests, runs away from
@@ -197,9 +200,11 @@ def test_on_the_classic_bus_the_spoofers_lie_reaches_the_car(tmp_path: Path, cha
 
 @pytest.mark.vcan
 def test_on_the_secured_bus_every_spoofed_frame_is_dropped_and_the_car_holds(
-    tmp_path: Path, channel: str
+    tmp_path: Path, channel: str, witness: Witness
 ) -> None:
-    entries, truth, daemon, vehicle, attacker, spoof_at = spoofed_drive(tmp_path, channel, True)
+    entries, truth, daemon, vehicle, attacker, spoof_at = spoofed_drive(
+        tmp_path, channel, True, witness
+    )
     log = "".join(daemon.lines)
     spoofed = sent_by_message(attacker, "spoofed")
     assert sum(spoofed.values()) == sent_by(attacker) and min(spoofed.values()) > 0, spoofed
@@ -223,11 +228,11 @@ def test_on_the_secured_bus_every_spoofed_frame_is_dropped_and_the_car_holds(
 
 @pytest.mark.vcan
 def test_on_the_secured_bus_replayed_genuine_frames_are_dropped_and_the_car_holds(
-    tmp_path: Path, channel: str
+    tmp_path: Path, channel: str, witness: Witness
 ) -> None:
     attack = f"--record-s {RECORD_S}"
     entries, truth, daemon, vehicle, attacker, replay_at = attacked_drive(
-        tmp_path, channel, "replay", attack, True
+        tmp_path, channel, "replay", attack, True, witness
     )
     log = "".join(daemon.lines)
     replayed = sent_by_message(attacker, "replayed")
