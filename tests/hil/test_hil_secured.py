@@ -158,9 +158,12 @@ def frame_id(name: str) -> int:
     return CODEC.spec(name).frame_id
 
 
-SYNC_WAITS = round(1.0 / TICK_S)
+SYNC_WAITS = round(1.0 / TICK_S) + 1
 """The daemon's requests the powertrain cannot take before it heard the daemon's first sync
-(the car starts after the daemon: it waits up to one sync period, 1 s, of 1/TICK_S requests)."""
+(the car starts after the daemon). A sync is due one sync period (1 s) after the tick that sent
+the last one (``SecureLink.syncs_due``, on the daemon's clock), so when that tick started a few
+ms later than a tick ten periods on, the sync goes out one tick later: up to 1/TICK_S + 1
+requests between two syncs. Measured: 11, in a replay drive with no deadline skipped."""
 
 
 def assert_held_engaged(
