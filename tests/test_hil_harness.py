@@ -219,7 +219,7 @@ CONFTEST = """
 import hil.conftest as hil
 from hil.conftest import (
     keep_artifacts, pytest_collection_modifyitems, pytest_runtest_makereport,
-    pytest_sessionstart, pytest_terminal_summary, witness,
+    pytest_terminal_summary, witness,
 )
 hil.RERUN_DELAY_S = 0.0
 """
@@ -272,8 +272,11 @@ def test_the_vcan_suite_runs_a_starved_test_again_and_a_failed_check_once(
     artifacts = pytester.path / "artifacts"
     monkeypatch.setenv("RPIC_CAN_HIL_ARTIFACTS", str(artifacts))
     pytester.makeini("[pytest]\nmarkers =\n    vcan: a drive on the bus\n")
-    pytester.makeconftest(textwrap.dedent(CONFTEST))
-    pytester.makepyfile(test_drives=textwrap.dedent(DRIVES))
+    # Below the root, as tests/hil is: such a conftest is loaded at collection, after the
+    # session started, and its hooks must not rely on pytest_sessionstart.
+    drives = pytester.mkdir("drives")
+    (drives / "conftest.py").write_text(textwrap.dedent(CONFTEST))
+    (drives / "test_drives.py").write_text(textwrap.dedent(DRIVES))
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-rA")
     outcomes = result.parseoutcomes()
     assert {k: outcomes.get(k) for k in ("passed", "failed", "rerun")} == {
@@ -291,8 +294,8 @@ def test_the_vcan_suite_runs_a_starved_test_again_and_a_failed_check_once(
     result.stdout.fnmatch_lines(
         [
             "*vcan drives that passed every check on a starved VM*",
-            "test_drives.py::test_passed_on_a_starved_drive: the daemon skipped 100 of 600*",
-            "FAILED test_drives.py::test_a_real_failure*",
+            "drives/test_drives.py::test_passed_on_a_starved_drive: the daemon skipped 100 of*",
+            "FAILED drives/test_drives.py::test_a_real_failure*",
         ]
     )
     result.stdout.fnmatch_lines(

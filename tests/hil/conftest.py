@@ -86,11 +86,6 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     pytest.skip(reason)
 
 
-def pytest_sessionstart(session: pytest.Session) -> None:
-    session.config.stash[SESSION_START] = time.monotonic()
-    session.config.stash[PASSED_STARVED] = []
-
-
 def _rerun_condition(item: pytest.Item, error: BaseException | None = None) -> bool:
     """pytest-rerunfailures' condition for one vcan test (:func:`rerun_when_starved`)."""
     started = item.config.stash.get(SESSION_START, time.monotonic())
@@ -101,7 +96,9 @@ def _rerun_condition(item: pytest.Item, error: BaseException | None = None) -> b
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Every vcan test whose failure the VM's starvation explains runs again, up to RERUNS
     times (pytest-rerunfailures; the summary counts them as "rerun"); any other failure is
-    final at once."""
+    final at once. (A conftest below the root is loaded at collection, after the session
+    started: the session's clock for RERUN_UNTIL_S starts here.)"""
+    config.stash.setdefault(SESSION_START, time.monotonic())
     for item in items:
         if item.get_closest_marker("vcan") is not None:
             condition = functools.partial(_rerun_condition, item)
@@ -130,7 +127,7 @@ def pytest_runtest_makereport(
             )
         )
     elif why is not None and report.passed:
-        item.config.stash[PASSED_STARVED].append(f"{item.nodeid}: {why}")
+        item.config.stash.setdefault(PASSED_STARVED, []).append(f"{item.nodeid}: {why}")
     return report
 
 

@@ -468,7 +468,7 @@ class Witness:
     def why(self) -> str | None:
         """Why the daemon's or the car's own records, or the kernel's count of the frames its
         receive backlog dropped during the drive, say the VM starved this drive, or None."""
-        reasons = []
+        reasons: list[str | None] = []
         if self._backlog_dropped:
             reasons.append(
                 f"the VM's kernel dropped {self._backlog_dropped} frames from its receive "
