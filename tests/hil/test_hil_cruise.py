@@ -127,9 +127,10 @@ def test_cruise_on_a_real_bus_with_separate_processes(
     over = sorted(gaps)[-5:]
     print(f"cruise: {len(gaps)} gaps, largest {[round(g, 3) for g in over]} s; skipped {skipped}")
     assert skipped == 0, f"{STARVED}: the daemon skipped {skipped} deadlines"
-    # With no deadline skipped, a frame more than a period late is a tick the loop started on
-    # time and could not finish in time: in the emulated VM the host's scheduler decides that
-    # (DESIGN.md section 6: timing is judged natively, by benchmarks/bench_service.py).
+    # With no deadline skipped every tick started within its period, so a frame more than a
+    # period after the one before is a tick that did not get to its send in time: in the
+    # emulated VM the host's scheduler decides that (DESIGN.md section 6: timing is judged
+    # natively, by benchmarks/bench_service.py).
     assert max(gaps) < 2 * TICK_S, (
         f"{STARVED}, or the daemon stalled within a tick: no deadline skipped, but gaps over "
         f"two periods on the bus: {[g for g in gaps if g >= 2 * TICK_S]}"
