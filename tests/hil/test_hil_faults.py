@@ -325,7 +325,20 @@ def test_a_bus_flood_leaves_the_service_on_its_deadlines(
         f"lateness max {late_max:.1f} ms, p99 {late_p99:.1f} ms"
     )
     assert len(during) + skipped >= 0.95 * (flood_end - flood_start) / TICK_S
-    assert skipped <= 0.01 * len(during), f"{skipped} deadlines skipped during the flood"
+    # The attacker that cannot hold its own rate (it sends on absolute deadlines) is the VM's
+    # two vCPUs saturated by the flood itself: the kernel's work for every frame, candump and
+    # the attacker. Deadlines the daemon misses then are the VM's share of CPU, not the flood's
+    # path into the daemon (its kernel filter keeps id 0x000 out of its socket).
+    saturated = flood_end - flood_start > FLOOD_FOR_S + 1.0
+    why_skipped = (
+        f"{STARVED}: the attacker needed {flood_end - flood_start:.1f} s for its "
+        f"{FLOOD_FOR_S:g} s flood, and "
+        if saturated
+        else ""
+    )
+    assert skipped <= 0.01 * len(during), (
+        f"{why_skipped}{skipped} deadlines skipped during the flood ({len(during)} ticks)"
+    )
     assert all(t["state"] == "engaged" for t in during), log
     assert "LOOP_OVERRUN" not in log.upper(), log
 
