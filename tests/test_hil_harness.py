@@ -203,6 +203,7 @@ def test_a_failure_is_run_again_only_when_the_vm_was_starved_and_the_session_has
     assert rerun_when_starved(plain, starved, 10.0)  # the check failed on a starved drive
     assert not rerun_when_starved(plain, quiet, 10.0)  # a real failure: final at once
     assert not rerun_when_starved(None, quiet, 10.0)
+    assert rerun_when_starved(said, None, 10.0) and not rerun_when_starved(plain, None, 10.0)
     assert not rerun_when_starved(said, starved, RERUN_UNTIL_S)  # no time left for one more
 
 

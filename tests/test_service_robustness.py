@@ -3,6 +3,7 @@ start, and a log that journald files at the right priority."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -12,6 +13,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -343,19 +345,33 @@ class _SocketBus:
         self.socket = sock
 
 
-def test_the_frames_the_kernel_dropped_at_a_full_socket_are_counted() -> None:
-    """SO_MEMINFO's drop count, read from a real socket whose receive queue overflowed (a UDP
-    socket: this host's kernel has no CAN; a CAN_RAW socket counts its drops the same way)."""
-    from rpic_can.service import socket_drops
+SENT_TO_A_FULL_SOCKET = 500
 
+
+@contextlib.contextmanager
+def overflowed_socket() -> Iterator[socket.socket]:
+    """A real socket sent more than its receive queue holds (a UDP socket: this host's kernel
+    has no CAN; a CAN_RAW socket counts its drops the same way), closed afterwards."""
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
         rx.bind(("127.0.0.1", 0))
-        assert socket_drops(_SocketBus(rx)) == 0  # type: ignore[arg-type]
-        for _ in range(500):
+        for _ in range(SENT_TO_A_FULL_SOCKET):
             tx.sendto(b"x" * 16, rx.getsockname())
+        yield rx
+    finally:
+        rx.close()
+        tx.close()
+
+
+def test_the_frames_the_kernel_dropped_at_a_full_socket_are_counted() -> None:
+    """SO_MEMINFO's drop count, read from a real socket whose receive queue overflowed."""
+    from rpic_can.service import socket_drops
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as fresh:
+        assert socket_drops(_SocketBus(fresh)) == 0  # type: ignore[arg-type]
+    with overflowed_socket() as rx:
         dropped = socket_drops(_SocketBus(rx))  # type: ignore[arg-type]
         received = 0
         rx.setblocking(False)
@@ -365,10 +381,7 @@ def test_the_frames_the_kernel_dropped_at_a_full_socket_are_counted() -> None:
             except BlockingIOError:
                 break
             received += 1
-        assert dropped is not None and dropped > 0 and received + dropped == 500
-    finally:
-        rx.close()
-        tx.close()
+    assert dropped is not None and dropped > 0 and received + dropped == SENT_TO_A_FULL_SOCKET
     assert socket_drops(_SocketBus(None)) is None  # type: ignore[arg-type]
     virtual = can.Bus(interface="virtual", channel=_channel("drops"))
     try:
@@ -381,22 +394,13 @@ def test_the_stop_log_says_how_many_frames_the_kernel_dropped_at_the_socket(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
     """The daemon reads its socket's drop count before it closes the bus and warns of any."""
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     channel = _channel("socket-drops")
     config = parse_config({"bus": {"interface": "virtual", "channel": channel}})
     service = CruiseService(config, notifier=Notifier({}))
-    try:
-        rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-        rx.bind(("127.0.0.1", 0))
-        for _ in range(500):
-            tx.sendto(b"x" * 16, rx.getsockname())
+    with overflowed_socket() as rx:
         service.bus.socket = rx  # type: ignore[attr-defined]  # as SocketcanBus has
         with caplog.at_level(logging.INFO, logger="rpic_can.service"):
             service.run(0.2)
-    finally:
-        rx.close()
-        tx.close()
     line = next(r for r in caplog.records if "dropped" in r.getMessage())
     assert line.levelno == logging.WARNING
     assert re.match(r"the kernel dropped [1-9]\d* frames at the bus socket", line.getMessage())

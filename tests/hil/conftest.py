@@ -89,8 +89,7 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
 def _rerun_condition(item: pytest.Item, error: BaseException | None = None) -> bool:
     """pytest-rerunfailures' condition for one vcan test (:func:`rerun_when_starved`)."""
     started = item.config.stash.get(SESSION_START, time.monotonic())
-    witness = item.stash.get(WITNESS, Witness())
-    return rerun_when_starved(error, witness, time.monotonic() - started)
+    return rerun_when_starved(error, item.stash.get(WITNESS, None), time.monotonic() - started)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -453,6 +453,7 @@ class Witness:
         self._backlog = backlog
         self._backlog_before = backlog()
         self._backlog_dropped: int | None = None
+        self._why: tuple[str | None] | None = None  # computed once, when first asked
 
     def saw(
         self, log: str, truth_csv: Path | None = None, *, counters_are_the_cars: bool = False
@@ -461,13 +462,20 @@ class Witness:
         ``counters_are_the_cars``: see :func:`starvation`."""
         self._log, self._truth_csv = log, truth_csv
         self._counters_are_the_cars = counters_are_the_cars
+        self._why = None
         after = self._backlog()
         if after is not None and self._backlog_before is not None:
             self._backlog_dropped = after - self._backlog_before
 
     def why(self) -> str | None:
         """Why the daemon's or the car's own records, or the kernel's count of the frames its
-        receive backlog dropped during the drive, say the VM starved this drive, or None."""
+        receive backlog dropped during the drive, say the VM starved this drive, or None.
+        Asked twice for a failed drive (its report, the rerun's condition): read once."""
+        if self._why is None:
+            self._why = (self._reasons(),)
+        return self._why[0]
+
+    def _reasons(self) -> str | None:
         reasons: list[str | None] = []
         if self._backlog_dropped:
             reasons.append(
@@ -485,8 +493,12 @@ class Witness:
         return "; ".join(r for r in reasons if r) or None
 
 
-def rerun_when_starved(error: BaseException | None, witness: Witness, session_s: float) -> bool:
+def rerun_when_starved(
+    error: BaseException | None, witness: Witness | None, session_s: float
+) -> bool:
     """Whether a failed HIL test is run again: its failure says the VM was starved (STARVED),
-    or its witness says so, and the session is ``session_s`` in, before RERUN_UNTIL_S."""
+    or its witness (None: the test has none) says so, and the session is ``session_s`` in,
+    before RERUN_UNTIL_S."""
     said = error is not None and STARVED in str(error)
-    return (said or witness.why() is not None) and session_s < RERUN_UNTIL_S
+    seen = witness is not None and witness.why() is not None
+    return (said or seen) and session_s < RERUN_UNTIL_S
