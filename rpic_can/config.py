@@ -67,12 +67,30 @@ def torque_signal_range() -> tuple[float, float, float]:
     return Codec().signal_range("TORQUE_REQUEST", "TORQUE_REQUEST")
 
 
+RECEIVE_QUEUE_BYTES = 2**20
+"""The bus socket's receive queue asked by default: 1 MiB, which the kernel doubles. A frame
+takes under 1 KiB of socket memory, so that holds thousands of frames, seconds of this
+catalogue's traffic; the kernel's own default (``net.core.rmem_default``, 208 KiB) holds a few
+hundred, a fraction of a second of a replayed bus. ``service/60-rpic-can.conf`` raises
+``net.core.rmem_max`` so that the kernel grants it."""
+
+
 class BusConfig(Section):
     """The CAN bus (python-can's ``interface`` and ``channel``)."""
 
     interface: str = "socketcan"
     channel: str = Field("can0", min_length=1)
     bitrate: int = Field(500_000, gt=0, le=1_000_000, description="bit/s (classic CAN)")
+    receive_queue_bytes: int = Field(
+        RECEIVE_QUEUE_BYTES,
+        ge=0,
+        le=64 * 2**20,
+        description=(
+            "bytes of kernel memory asked for the bus socket's receive queue (SO_RCVBUF; the"
+            " kernel caps it at net.core.rmem_max and doubles it): frames wait there while"
+            " the reader thread is not run; 0 keeps the kernel's default"
+        ),
+    )
 
     @field_validator("interface")
     @classmethod

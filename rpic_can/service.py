@@ -71,6 +71,7 @@ __all__ = [
     "open_bus",
     "preflight",
     "receive_filters",
+    "size_receive_queue",
     "socket_drops",
 ]
 
@@ -238,7 +239,49 @@ class BadSecurityState(ValueError):
 
 def open_bus(config: ServiceConfig, link: SecureLink | None = None) -> can.BusABC:
     """Open the configured python-can bus (``socketcan``/``can0`` in a vehicle), receiving only
-    the catalogue's input frames (:func:`receive_filters`); CAN FD in the secured profile."""
+    the catalogue's input frames (:func:`receive_filters`); CAN FD in the secured profile. Its
+    kernel socket's receive queue is sized by ``bus.receive_queue_bytes``
+    (:func:`size_receive_queue`)."""
+    opened = _open_bus(config, link)
+    asked = config.bus.receive_queue_bytes
+    granted = size_receive_queue(opened, asked) if asked else None
+    if granted is not None and granted < 2 * asked:
+        log.warning(
+            "the bus socket's receive queue is %d bytes, not the %d asked "
+            "(bus.receive_queue_bytes, doubled by the kernel): net.core.rmem_max caps it; "
+            "a reader thread not run for a while loses frames sooner "
+            "(service/60-rpic-can.conf raises the cap)",
+            granted,
+            2 * asked,
+        )
+    elif granted is not None:
+        log.info("the bus socket's receive queue is %d bytes", granted)
+    return opened
+
+
+def size_receive_queue(bus: can.BusABC, asked_bytes: int) -> int | None:
+    """Ask the kernel for an ``asked_bytes`` receive queue on ``bus``'s socket (``SO_RCVBUF``;
+    Linux caps the request at ``net.core.rmem_max`` and doubles it for its own bookkeeping) and
+    return the size it granted, or None for a bus without a kernel socket (python-can's virtual
+    bus, other interfaces).
+
+    Raises:
+        ValueError: ``asked_bytes`` is not a positive number of bytes.
+    """
+    if asked_bytes <= 0:
+        raise ValueError(f"asked_bytes: must be a positive number of bytes, got {asked_bytes}")
+    sock = getattr(bus, "socket", None)
+    if not isinstance(sock, socket.socket):
+        return None
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, asked_bytes)
+        return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+    except OSError as error:
+        log.warning("the bus socket's receive queue cannot be sized: %s", error)
+        return None
+
+
+def _open_bus(config: ServiceConfig, link: SecureLink | None) -> can.BusABC:
     bus = config.bus
     filters = receive_filters(Codec(), link)
     fd: dict[str, Any] = {"fd": True} if link is not None else {}

@@ -404,3 +404,79 @@ def test_the_stop_log_says_how_many_frames_the_kernel_dropped_at_the_socket(
     line = next(r for r in caplog.records if "dropped" in r.getMessage())
     assert line.levelno == logging.WARNING
     assert re.match(r"the kernel dropped [1-9]\d* frames at the bus socket", line.getMessage())
+
+
+def _rmem_max_bytes() -> int:
+    return int(Path("/proc/sys/net/core/rmem_max").read_text())
+
+
+def test_the_bus_socket_gets_the_receive_queue_it_asks_for() -> None:
+    """SO_RCVBUF on a real socket: what is asked (within rmem_max) is granted, doubled."""
+    from rpic_can.service import size_receive_queue
+
+    asked = min(2**16, _rmem_max_bytes())
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        before = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        assert size_receive_queue(_SocketBus(sock), asked) == 2 * asked != before  # type: ignore[arg-type]
+        assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) == 2 * asked
+    assert size_receive_queue(_SocketBus(None), asked) is None  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="asked_bytes: must be a positive"):
+        size_receive_queue(_SocketBus(None), 0)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("over_the_cap", [False, True])
+def test_open_bus_logs_the_queue_granted_and_warns_when_rmem_max_cut_it(
+    over_the_cap: bool, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The daemon asks for bus.receive_queue_bytes at open; a kernel cap is a start-up warning
+    that names the setting and the sysctl, so a queue too small for its reader is not silent."""
+    import rpic_can.service as service_module
+
+    cap = _rmem_max_bytes()
+    asked = 2 * cap if over_the_cap else min(2**16, cap)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        monkeypatch.setattr(service_module, "_open_bus", lambda config, link: _SocketBus(sock))
+        config = parse_config({"bus": {"channel": "vcan0", "receive_queue_bytes": asked}})
+        with caplog.at_level(logging.INFO, logger="rpic_can.service"):
+            bus = service_module.open_bus(config)
+        assert bus.socket is sock  # type: ignore[attr-defined]
+        line = next(r for r in caplog.records if "receive queue" in r.getMessage())
+        if over_the_cap:
+            assert line.levelno == logging.WARNING
+            assert line.getMessage().startswith(
+                f"the bus socket's receive queue is {2 * cap} bytes, not the {2 * asked} asked"
+            )
+            assert "net.core.rmem_max" in line.getMessage()
+        else:
+            assert line.levelno == logging.INFO
+            assert line.getMessage() == f"the bus socket's receive queue is {2 * asked} bytes"
+    finally:
+        sock.close()
+
+
+def test_the_kernel_settings_shipped_grant_the_default_queue_and_the_vm_applies_them() -> None:
+    """service/60-rpic-can.conf's rmem_max covers the default ask, and the HIL VM loads that
+    file (so the vcan drives run on a kernel configured as the install steps say)."""
+    from rpic_can.config import RECEIVE_QUEUE_BYTES, parse_config
+
+    root = Path(__file__).resolve().parents[1]
+    settings = dict(
+        (key.strip(), value.strip())
+        for key, _, value in (
+            line.partition("=")
+            for line in (root / "service" / "60-rpic-can.conf").read_text().splitlines()
+            if line.strip() and not line.startswith("#")
+        )
+    )
+    assert int(settings["net.core.rmem_max"]) >= RECEIVE_QUEUE_BYTES
+    assert parse_config({}).bus.receive_queue_bytes == RECEIVE_QUEUE_BYTES
+    sys.path.insert(0, str(root / "tools"))
+    try:
+        import vcan_vm
+    finally:
+        sys.path.remove(str(root / "tools"))
+    script = vcan_vm.guest_script(Path("/run"), root, ["true"], {}, ["vcan0"])
+    assert f"sysctl -p {root / 'service' / '60-rpic-can.conf'}" in script
+    assert script.index("sysctl -p") < script.index("env -i")
+    assert "60-rpic-can.conf" in (root / "service" / "README.md").read_text()

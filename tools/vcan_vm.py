@@ -341,6 +341,10 @@ def guest_environment(repo: Path, vng_dir: Path) -> dict[str, str]:
     return env
 
 
+SYSCTL_CONF = Path("service/60-rpic-can.conf")
+"""The vehicle computer's kernel settings, applied in the guest before the command runs."""
+
+
 def guest_script(
     run_dir: Path, repo: Path, command: Sequence[str], env: dict[str, str], channels: Sequence[str]
 ) -> str:
@@ -355,6 +359,9 @@ def guest_script(
         "  set -e",
         "  modprobe -a vcan can-raw",
         "  modprobe can-bcm || echo 'can-bcm not loaded (cyclic send unavailable)'",
+        # The vehicle computer's kernel settings (service/README.md step 3): the daemon's
+        # socket gets the receive queue it asks for, as on a configured car.
+        f"  sysctl -p {q(str(repo / SYSCTL_CONF))}",
     ]
     for ch in channels:
         lines.append(f"  ip link add dev {q(ch)} type vcan")

@@ -188,6 +188,11 @@ def _receiver_count(channel: str) -> int:
     return sum(1 for line in text.splitlines() if line.split()[:1] == [channel])
 
 
+CANDUMP_QUEUE_BYTES = 8 * 2**20
+"""The recorder's socket receive queue (``candump -r``; as root it is granted past rmem_max):
+seconds of the flood drive's 4000 frames/s, so a recorder not run for a while loses none."""
+
+
 class CandumpRecorder:
     """A ``candump -L <channel>`` subprocess writing a log file; stop() returns its frames."""
 
@@ -199,7 +204,9 @@ class CandumpRecorder:
         before = _receiver_count(channel)
         self._log = log_path.open("wb")
         self._proc = subprocess.Popen(
-            ["candump", "-L", channel], stdout=self._log, stderr=subprocess.PIPE
+            ["candump", "-L", "-r", str(CANDUMP_QUEUE_BYTES), channel],
+            stdout=self._log,
+            stderr=subprocess.PIPE,
         )
         deadline = time.monotonic() + start_timeout_s
         # candump prints nothing when ready; its receiver appearing in the kernel's list means
