@@ -25,7 +25,6 @@ import argparse
 import math
 import sys
 import time
-from dataclasses import dataclass, replace
 from multiprocessing import Pool
 from pathlib import Path
 
@@ -34,87 +33,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sim.bounds import PowertrainLimits, peak_error_floor  # noqa: E402
-from sim.fleet import FLEET, FLEET_ATTACKS, Car, Drive, fleet_drive, get_car  # noqa: E402
+from sim.bounds import peak_error_floor  # noqa: E402
+from sim.fleet import FLEET, FLEET_ATTACKS, fleet_drive, get_car  # noqa: E402
 from sim.fleet_runs import simulate_on_car  # noqa: E402
-from sim.vehicle_model import GRAVITY_MPS2  # noqa: E402
+from sim.grade_changes import STEP_S, GradeChange, grade_changes  # noqa: E402
 
 DETECT_S = (0.2, 0.3, 0.4)
 """Detection delays the floor is printed for, s."""
-STEP_S = 0.01
-"""The floor's step (the service tick), s."""
-AFTER_S = 6.0
-"""How long after a grade ramp ends the floor's horizon runs, s (ten lags of the slowest car)."""
 TARGET_MPS = 0.25
 """Issue 11's worst settled error target, m/s."""
 SLOWEST = "van-heavy-slow"
 ATTACK_SEED = 103  # bench_fleet's seed for the slowest van's attack runs (100 + its index)
-
-
-@dataclass(frozen=True)
-class GradeChange:
-    """One grade ramp of a drive, as the floor needs it.
-
-    Attributes:
-        start_s, end_s: when the ramp starts, and when the next event of the drive comes (the
-            window rpic's peak error is measured over), s.
-        load_mps2: the change of road load per floor step from the ramp's start, m/s².
-        car: the car's gain and limits then (its mass with any load; headroom from the torque
-            that holds the set speed on the grade before the ramp).
-    """
-
-    start_s: float
-    end_s: float
-    load_mps2: np.ndarray
-    car: PowertrainLimits
-
-
-def _grade_load_mps2(percent: np.ndarray | float) -> np.ndarray:
-    """Road load per unit mass of a grade (%), m/s² (as sim/vehicle_model's resistance)."""
-    return GRAVITY_MPS2 * np.sin(np.arctan(np.asarray(percent) / 100.0))
-
-
-def grade_changes(car: Car, drive: Drive) -> list[GradeChange]:
-    """Every grade ramp of ``drive`` on ``car``, with the car's state when it begins."""
-    script = drive.script
-    vehicle = script.vehicle
-    grade = 100.0 * math.tan(vehicle.grade_rad)
-    mass = vehicle.mass_kg
-    set_speed = math.nan
-    changes: list[GradeChange] = []
-    events = script.events
-    for n, event in enumerate(events):
-        if event.set_speed_mps is not None:
-            set_speed = event.set_speed_mps
-        if event.extra_load_kg is not None:
-            mass = vehicle.mass_kg + event.extra_load_kg
-        if event.grade_percent is None:
-            continue
-        if event.grade_ramp_s > 0.0 and math.isfinite(set_speed):
-            t = np.arange(round((event.grade_ramp_s + AFTER_S) / STEP_S)) * STEP_S
-            fraction = np.clip(t / event.grade_ramp_s, 0.0, 1.0)
-            percent = grade + fraction * (event.grade_percent - grade)
-            load = _grade_load_mps2(percent) - _grade_load_mps2(grade)
-            params = replace(vehicle, mass_kg=mass).on_grade(grade)
-            held = params.steady_torque_nm(set_speed)
-            end = events[n + 1].time_s if n + 1 < len(events) else drive.duration_s
-            changes.append(
-                GradeChange(
-                    start_s=event.time_s,
-                    end_s=end,
-                    load_mps2=load,
-                    car=PowertrainLimits(
-                        gain_per_nm_kg_m=1.0 / (mass * vehicle.wheel_radius_m),
-                        lag_s=vehicle.torque_lag_s,
-                        dead_time_s=vehicle.dead_time_s,
-                        rate_limit_nm_per_s=car.rate_limit_nm_per_s,
-                        torque_down_nm=max(0.0, held - car.torque_min_nm),
-                        torque_up_nm=max(0.0, car.torque_max_nm - held),
-                    ),
-                )
-            )
-        grade = event.grade_percent
-    return changes
 
 
 def implied_detect_s(change: GradeChange, reached_mps: float) -> float:

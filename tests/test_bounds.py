@@ -8,16 +8,42 @@ import numpy as np
 import pytest
 
 from sim.bounds import PowertrainLimits, peak_error_floor
+from sim.fleet import fleet_drive, get_car
+from sim.grade_changes import AFTER_S, STEP_S, grade_changes
 from sim.vehicle_model import GRAVITY_MPS2, LongitudinalVehicle, VehicleParams
 
-DT = 0.01
+DT = STEP_S
+SLOWEST = "van-heavy-slow"
 
 
-def _crest(ramp_s: float = 4.0, after_s: float = 6.0) -> np.ndarray:
-    """The fleet drive's crest, +7 % → −7 % over ``ramp_s``, as a change of road load."""
-    t = np.arange(round((ramp_s + after_s) / DT)) * DT
-    percent = 7.0 - 14.0 * np.clip(t / ramp_s, 0.0, 1.0)
-    return GRAVITY_MPS2 * (np.sin(np.arctan(percent / 100.0)) - math.sin(math.atan(0.07)))
+def _crest() -> np.ndarray:
+    """The fleet drive's crest, +7 % → −7 % over 4 s at 64 s, as a change of road load (m/s²
+    per floor step, with the horizon after it that the floor benchmark uses)."""
+    changes = grade_changes(get_car(SLOWEST), fleet_drive(get_car(SLOWEST)))
+    (crest,) = (change for change in changes if change.start_s == 64.0)
+    return crest.load_mps2
+
+
+def test_the_fleet_drives_grade_changes_are_its_hill_crest_and_valley() -> None:
+    car = get_car(SLOWEST)
+    changes = grade_changes(car, fleet_drive(car))
+    assert [change.start_s for change in changes] == [54.0, 64.0, 80.0]
+    hill, crest, valley = changes
+    seven = GRAVITY_MPS2 * math.sin(math.atan(0.07))
+    for change, ramp_s, total in (
+        (hill, 4.0, seven),
+        (crest, 4.0, -2 * seven),
+        (valley, 3.0, seven),
+    ):
+        assert change.load_mps2.size == round((ramp_s + AFTER_S) / STEP_S)
+        assert change.load_mps2[0] == 0.0
+        assert change.load_mps2[-1] == pytest.approx(total, rel=1e-9)
+    # The load of 30 % of the mass from 74 s is in the valley's car, not in the crest's.
+    mass = car.params.mass_kg
+    radius = car.params.wheel_radius_m
+    assert crest.car.gain_per_nm_kg_m == pytest.approx(1.0 / (mass * radius))
+    assert valley.car.gain_per_nm_kg_m == pytest.approx(1.0 / ((mass + 900.0) * radius))
+    assert crest.car.rate_limit_nm_per_s == car.rate_limit_nm_per_s
 
 
 def test_without_lag_or_limits_the_floor_is_what_builds_up_before_the_request_acts() -> None:
