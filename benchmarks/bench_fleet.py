@@ -63,7 +63,8 @@ def table(runs: list[FleetRun]) -> list[str]:
         f"  time to each set speed vs the envelope-limited minimum: worst "
         f"{worst([x.reach_ratio_worst for x in m]):.2f}×, median "
         f"{median([x.reach_ratio_worst for x in m]):.2f}×; missed {sum(x.reach_missed for x in m)}"
-        f"; overshoot worst {worst([x.overshoot_mps for x in m]):.2f} m/s",
+        f"; overshoot worst {worst([x.overshoot_mps for x in m]):.2f} m/s (to 3 s after the"
+        " band is reached; later excursions are settled error)",
         f"  governed (reference held) worst {worst([r.governed_share for r in runs]):.1%} of "
         f"periods; runs with a latched fault: {sum(1 for r in runs if r.faults)}",
     ]

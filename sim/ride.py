@@ -25,8 +25,11 @@ Definitions (``k`` is a tick index, ``dt = tick_s``, ``v`` the true speed):
   change, the first disengaged tick or the end of the trace. Its reach time is the time from
   its start until ``|v − s| ≤ reach_band`` first holds (NaN if never within the manoeuvre);
   its minimum is :func:`min_reach_time_s` from the speed at its start. Its overshoot is the
-  largest ``σ (v − s)`` within the manoeuvre, ``σ`` the sign of the change (of the set speed
-  for a change from a finite set speed, else of ``s − v`` at the start).
+  largest ``σ (v − s)`` from its start until ``settle_s`` (whole ticks, as the settled rule)
+  after it first comes within the reach band, or to its end when it never does; ``σ`` is the
+  sign of the change (of the set speed for a change from a finite set speed, else of ``s − v``
+  at the start). Later in the manoeuvre every engaged tick is a settled one, so an excursion
+  past the set speed there (a hill's, a load's) is judged by the settled error, not twice.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import numpy.typing as npt
 
-from sim.metrics import tracking_errors, tracking_events
+from sim.metrics import settle_ticks, tracking_errors, tracking_events
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -232,7 +235,7 @@ class RideMetrics:
             a minimum > 0 (NaN when none).
         reach_missed: manoeuvres that never came within the band.
         overshoot_mps: largest excursion past the set speed in the direction of the change,
-            m/s (0 when none).
+            until ``settle_s`` after the manoeuvre reached the band, m/s (0 when none).
     """
 
     settled_max_mps: float
@@ -446,6 +449,7 @@ def ride_metrics(
     reach: list[float] = []
     reach_min: list[float] = []
     overshoot = 0.0
+    settle_n = settle_ticks(dt, settle_s)
     for k in (int(s) for s in starts):
         target = float(set_speed[k])
         if math.isnan(target):
@@ -475,7 +479,8 @@ def ride_metrics(
         else:
             direction = np.sign(target - float(v[k]))
         if direction != 0.0:
-            overshoot = max(overshoot, float(np.max(direction * (seg - target))))
+            judged = seg[: int(inside[0]) + settle_n + 1] if inside.size else seg
+            overshoot = max(overshoot, float(np.max(direction * (judged - target))))
     ratios = [r / m for r, m in zip(reach, reach_min, strict=True) if math.isfinite(r) and m > 0.0]
 
     return RideMetrics(

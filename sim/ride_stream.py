@@ -139,6 +139,7 @@ class RideAccumulator:
         # The manoeuvre under way: start tick, target, direction, or None.
         self._open: tuple[int, float, float] | None = None
         self._open_reach = math.nan
+        self._open_reach_tick = -1  # the tick it first came within the reach band (-1: not yet)
 
     @property
     def jerk_p99_exact(self) -> bool:
@@ -215,6 +216,7 @@ class RideAccumulator:
                 direction = float(np.sign(target - v))
             self._open = (k, target, direction)
             self._open_reach = math.nan
+            self._open_reach_tick = -1
             self._change_times.append(k * dt)
             self._reach_min.append(
                 min_reach_time_s(
@@ -228,9 +230,14 @@ class RideAccumulator:
             )
         if self._open is not None:
             start, goal, direction = self._open
-            if math.isnan(self._open_reach) and abs(v - goal) <= self.reach_band_mps:
+            if self._open_reach_tick < 0 and abs(v - goal) <= self.reach_band_mps:
                 self._open_reach = k * dt - start * dt
-            if direction != 0.0:
+                self._open_reach_tick = k
+            judged = (
+                self._open_reach_tick < 0
+                or k <= self._open_reach_tick + self._settling.settle_ticks
+            )
+            if direction != 0.0 and judged:
                 self._overshoot = max(self._overshoot, direction * (v - goal))
 
         self._prev_engaged = eng

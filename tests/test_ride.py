@@ -11,6 +11,7 @@ import pytest
 
 from sim.metrics import Settling, settle_ticks, settled_mask, tracking_errors
 from sim.ride import RideTrace, acceleration_mps2, min_reach_time_s, ride_metrics
+from sim.ride_stream import RideAccumulator
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -411,6 +412,31 @@ def test_overshoot_direction_follows_the_set_speed_change() -> None:
     m = ride_metrics(_trace(dt, speed, set_speed=set_speed))
     assert m.change_times_s == pytest.approx((0.0, 5.0))
     assert m.overshoot_mps == pytest.approx(0.3)
+
+
+def test_an_excursion_after_the_step_has_settled_is_the_settled_errors_not_an_overshoot() -> None:
+    # Set 20 at 0 s from 15.05 m/s: up at 1 m/s², within the band (19.7) at 4.7 s, 20.1 at
+    # 5.05 s (the step's own overshoot, 0.1). A hill at 15 s pushes the car to 20.5 (at 17 s): 10 s
+    # after the band was reached, so it is the settled error's (0.5), not an overshoot. The
+    # overshoot window ends settle_s = 3 s after the band was reached: 20.25 at 7.7 s counts,
+    # 20.26 at 7.8 s does not.
+    dt, n = 0.1, 250
+    t = np.arange(n) * dt
+    knots = [(0.0, 15.05), (5.05, 20.1), (6.0, 20.0), (7.69, 20.0), (7.7, 20.25), (7.8, 20.26)]
+    knots += [(7.9, 20.0), (15.0, 20.0), (17.0, 20.5), (19.0, 20.0), (25.0, 20.0)]
+    knot_t, knot_v = (np.array(c) for c in zip(*knots, strict=True))
+    speed = np.interp(t, knot_t, knot_v)
+    reference = np.minimum(15.05 + t, 20.0)  # the shaped reference the car followed
+    trace = _trace(dt, speed, reference=reference, set_speed=20.0)
+    m = ride_metrics(trace)
+    assert m.reach_times_s == pytest.approx((4.7,))
+    assert m.overshoot_mps == pytest.approx(0.25)
+    assert m.settled_max_mps == pytest.approx(0.5)
+    assert m.peak_error_mps == pytest.approx(0.5)
+    stream = RideAccumulator(dt)
+    for k in range(n):
+        stream.add(speed[k], reference[k], 20.0, True, 0.0)
+    assert stream.metrics().overshoot_mps == m.overshoot_mps
 
 
 # --- degenerate input and validation ---------------------------------------------------------
