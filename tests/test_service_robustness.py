@@ -461,22 +461,31 @@ def test_the_kernel_settings_shipped_grant_the_default_queue_and_the_vm_applies_
     from rpic_can.config import RECEIVE_QUEUE_BYTES, parse_config
 
     root = Path(__file__).resolve().parents[1]
-    settings = dict(
-        (key.strip(), value.strip())
-        for key, _, value in (
-            line.partition("=")
-            for line in (root / "service" / "60-rpic-can.conf").read_text().splitlines()
-            if line.strip() and not line.startswith("#")
-        )
-    )
-    assert int(settings["net.core.rmem_max"]) >= RECEIVE_QUEUE_BYTES
-    assert parse_config({}).bus.receive_queue_bytes == RECEIVE_QUEUE_BYTES
     sys.path.insert(0, str(root / "tools"))
     try:
         import vcan_vm
     finally:
         sys.path.remove(str(root / "tools"))
+    settings = dict(vcan_vm.sysctl_settings(root / "service" / "60-rpic-can.conf"))
+    assert int(settings["net.core.rmem_max"]) >= RECEIVE_QUEUE_BYTES
+    assert parse_config({}).bus.receive_queue_bytes == RECEIVE_QUEUE_BYTES
     script = vcan_vm.guest_script(Path("/run"), root, ["true"], {}, ["vcan0"])
-    assert f"sysctl -p {root / 'service' / '60-rpic-can.conf'}" in script
-    assert script.index("sysctl -p") < script.index("env -i")
+    line = f"echo {settings['net.core.rmem_max']} > /proc/sys/net/core/rmem_max"
+    assert f"  {line}" in script.splitlines()
+    assert script.index(line) < script.index("env -i")
     assert "60-rpic-can.conf" in (root / "service" / "README.md").read_text()
+
+
+def test_a_sysctl_file_line_that_is_not_key_equals_value_is_named(tmp_path: Path) -> None:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    try:
+        import vcan_vm
+    finally:
+        sys.path.pop(0)
+    good = tmp_path / "good.conf"
+    good.write_text("# c\n\n; c\nnet.core.rmem_max = 10\n kernel.x=y \n")
+    assert vcan_vm.sysctl_settings(good) == [("net.core.rmem_max", "10"), ("kernel.x", "y")]
+    bad = tmp_path / "bad.conf"
+    bad.write_text("net.core.rmem_max = 10\nrm -rf / = 1\n")
+    with pytest.raises(ValueError, match=r"bad.conf:2: not a sysctl 'key = value' line"):
+        vcan_vm.sysctl_settings(bad)

@@ -345,6 +345,25 @@ SYSCTL_CONF = Path("service/60-rpic-can.conf")
 """The vehicle computer's kernel settings, applied in the guest before the command runs."""
 
 
+def sysctl_settings(path: Path) -> list[tuple[str, str]]:
+    """The ``key = value`` lines of a sysctl.d file (comments and blank lines left out).
+
+    Raises:
+        OSError: the file cannot be read.
+        ValueError: a line that is neither, naming the file and the line.
+    """
+    settings = []
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        text = line.strip()
+        if not text or text.startswith(("#", ";")):
+            continue
+        key, sep, value = (part.strip() for part in text.partition("="))
+        if not sep or not key or not value or not all(c.isalnum() or c in "._-" for c in key):
+            raise ValueError(f"{path}:{number}: not a sysctl 'key = value' line: {line!r}")
+        settings.append((key, value))
+    return settings
+
+
 def guest_script(
     run_dir: Path, repo: Path, command: Sequence[str], env: dict[str, str], channels: Sequence[str]
 ) -> str:
@@ -360,8 +379,12 @@ def guest_script(
         "  modprobe -a vcan can-raw",
         "  modprobe can-bcm || echo 'can-bcm not loaded (cyclic send unavailable)'",
         # The vehicle computer's kernel settings (service/README.md step 3): the daemon's
-        # socket gets the receive queue it asks for, as on a configured car.
-        f"  sysctl -p {q(str(repo / SYSCTL_CONF))}",
+        # socket gets the receive queue it asks for, as on a configured car. Written to
+        # /proc/sys as `sysctl -p` would (procps is not on every host whose root the guest is).
+        *(
+            f"  echo {q(value)} > {q('/proc/sys/' + key.replace('.', '/'))}"
+            for key, value in sysctl_settings(repo / SYSCTL_CONF)
+        ),
     ]
     for ch in channels:
         lines.append(f"  ip link add dev {q(ch)} type vcan")
