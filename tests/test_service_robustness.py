@@ -15,6 +15,7 @@ import textwrap
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
@@ -406,6 +407,17 @@ def test_the_stop_log_says_how_many_frames_the_kernel_dropped_at_the_socket(
     assert re.match(r"the kernel dropped [1-9]\d* frames at the bus socket", line.getMessage())
 
 
+def _vcan_vm() -> Any:
+    """tools/vcan_vm.py, imported once (tools/ is not a package)."""
+    tools = str(Path(__file__).resolve().parents[1] / "tools")
+    sys.path.insert(0, tools)
+    try:
+        import vcan_vm
+    finally:
+        sys.path.remove(tools)
+    return vcan_vm
+
+
 def _rmem_max_bytes() -> int:
     return int(Path("/proc/sys/net/core/rmem_max").read_text())
 
@@ -461,11 +473,7 @@ def test_the_kernel_settings_shipped_grant_the_default_queue_and_the_vm_applies_
     from rpic_can.config import RECEIVE_QUEUE_BYTES, parse_config
 
     root = Path(__file__).resolve().parents[1]
-    sys.path.insert(0, str(root / "tools"))
-    try:
-        import vcan_vm
-    finally:
-        sys.path.remove(str(root / "tools"))
+    vcan_vm = _vcan_vm()
     settings = dict(vcan_vm.sysctl_settings(root / "service" / "60-rpic-can.conf"))
     assert int(settings["net.core.rmem_max"]) >= RECEIVE_QUEUE_BYTES
     assert parse_config({}).bus.receive_queue_bytes == RECEIVE_QUEUE_BYTES
@@ -477,11 +485,7 @@ def test_the_kernel_settings_shipped_grant_the_default_queue_and_the_vm_applies_
 
 
 def test_a_sysctl_file_line_that_is_not_key_equals_value_is_named(tmp_path: Path) -> None:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-    try:
-        import vcan_vm
-    finally:
-        sys.path.pop(0)
+    vcan_vm = _vcan_vm()
     good = tmp_path / "good.conf"
     good.write_text("# c\n\n; c\nnet.core.rmem_max = 10\n kernel.x=y \n")
     assert vcan_vm.sysctl_settings(good) == [("net.core.rmem_max", "10"), ("kernel.x", "y")]
