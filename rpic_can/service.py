@@ -38,6 +38,7 @@ from typing import Any
 
 import can
 
+from rpic_can.arrival import SocketWaits, arrival
 from rpic_can.calibration_store import load_state, move_aside, save_state
 from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
@@ -379,24 +380,47 @@ def make_telemetry(
 
 
 class _FrameQueue(can.Listener):
-    """Receive side: stamp each frame with the monotonic clock and queue it (never blocks).
+    """Receive side: stamp each frame with its arrival on the monotonic clock and queue it
+    (never blocks).
+
+    With ``kernel_stamps`` (SocketCAN) the stamp is the kernel's receive time
+    (:mod:`rpic_can.arrival`), so a frame that waited in the socket while this thread ran
+    behind keeps its age; :attr:`waits` counts the waits. Otherwise (python-can's virtual bus
+    in tests) a frame arrives when it is read.
 
     In the secured profile each frame is verified here, on the receive thread, as it arrives:
     the loop gets the authentic PDUs, and what was dropped and why (:attr:`dropped`)."""
 
-    def __init__(self, clock: Callable[[], float], link: SecureLink | None = None) -> None:
+    def __init__(
+        self,
+        clock: Callable[[], float],
+        link: SecureLink | None = None,
+        *,
+        kernel_stamps: bool = False,
+        wall_clock: Callable[[], float] = time.time,
+    ) -> None:
         self.frames: deque[tuple[int, bytes, float]] = deque(maxlen=65_536)
         self.dropped: deque[DroppedFrame] = deque(maxlen=65_536)
         self._clock = clock
+        self._wall_clock = wall_clock
         self._link = link
+        self.kernel_stamps = kernel_stamps
+        self.waits = SocketWaits()
         self.errors = 0
+
+    def _arrived(self, msg: can.Message) -> float:
+        if not self.kernel_stamps:
+            return self._clock()
+        came = arrival(self._clock(), self._wall_clock(), msg.timestamp)
+        self.waits.add(came.waited_s)
+        return came.stamp_s
 
     def on_message_received(self, msg: can.Message) -> None:
         link = self._link
         if link is not None and not (
             msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame
         ):
-            now = self._clock()
+            now = self._arrived(msg)
             verdict = link.receive(msg.arbitration_id, bytes(msg.data), now)
             if isinstance(verdict, bytes):
                 self.frames.append((msg.arbitration_id, verdict, now))
@@ -406,7 +430,7 @@ class _FrameQueue(can.Listener):
         if not is_classic_data_frame(msg):
             self.errors += msg.is_error_frame
             return
-        self.frames.append((msg.arbitration_id, bytes(msg.data), self._clock()))
+        self.frames.append((msg.arbitration_id, bytes(msg.data), self._arrived(msg)))
 
     def on_error(self, exc: Exception) -> None:
         self.errors += 1
@@ -469,7 +493,9 @@ class CruiseService:
         self._security_saver: threading.Thread | None = None
         self.on_tick = on_tick
         self.stats = LoopStats(self.loop.counters)
-        self._queue = _FrameQueue(clock, self.link)
+        self._queue = _FrameQueue(
+            clock, self.link, kernel_stamps=config.bus.interface == "socketcan"
+        )
         self._notifier: can.Notifier | None = None
         self._stop = threading.Event()
         self._last: TickResult | None = None
@@ -814,6 +840,8 @@ class CruiseService:
         totals = self.receiver.counters().totals
         verdicts = ", ".join(f"{why}={count}" for why, count in sorted(totals.items()) if count)
         log.info("received frames by verdict: %s", verdicts or "none received")
+        if self._queue.kernel_stamps:
+            log.info("%s", self._queue.waits.describe())
         if dropped_at_socket:
             log.warning(
                 "the kernel dropped %d frames at the bus socket: its receive queue was full "
