@@ -119,6 +119,17 @@ HONEST_S = 46.0
 """The honest drive's length, s."""
 
 
+STALE_PERIODS = 100.0
+"""The HIL daemon's ``validity.stale_periods``: ten times the default, for the emulated VM (a
+10 ms wheel message is stale 1 s after its last frame arrived). A frame's age counts from the
+kernel's receive time (:mod:`rpic_can.arrival`), and in the VM the daemon's reader thread takes
+frames from its socket late: on the secured spoof drive, up to 0.30 s with nothing else on the
+host (p99 0.2-0.5 s), 0.76 s with three busy loops on it (docs/vcan-vm.md)."""
+
+BUS_SILENCE_S = 1.0
+"""The HIL daemon's ``validity.bus_silence_s`` (default 0.2 s), for the same reason, s."""
+
+
 def hil_config(channel: str, journal: Path | None = None) -> str:
     """The HIL service configuration (TOML) on SocketCAN ``channel``, journaling to
     ``journal`` when given."""
@@ -135,8 +146,8 @@ status_rate_hz = 5.0
 overrun_fault_s = 0.5
 
 [validity]
-stale_periods = 30.0
-bus_silence_s = 0.5
+stale_periods = {STALE_PERIODS}
+bus_silence_s = {BUS_SILENCE_S}
 
 # The emulated VM runs Python ~40x slower: a 1 s plan costs 20 % less in its worst case than the
 # 2 s one and tracks the HIL car as well (simulated: settled max 0.21 m/s either way).

@@ -194,6 +194,16 @@ def test_frames_the_kernel_dropped_say_starved() -> None:
     assert isinstance(backlog_drops(), int)  # this host's kernel has the file
 
 
+def test_a_frame_left_in_the_daemons_socket_three_ticks_says_starved() -> None:
+    """The daemon's stop log says how long frames waited in its socket (rpic_can.arrival): a
+    reader thread that left one there longer than three control ticks was starved."""
+    assert abs(harness.READER_BEHIND_S - 3 * harness.TICK_S) < 1e-9
+    line = "frames waited in the bus socket: p50 <= 1 ms, p99 <= 20 ms, longest {} ms, over 9"
+    assert starvation(line.format("290.0")) is None
+    why = starvation(line.format("1250.5"))
+    assert why is not None and "a frame waited 1.25 s in the daemon's socket" in why
+
+
 def test_a_failure_is_run_again_only_when_the_vm_was_starved_and_the_session_has_time() -> None:
     quiet, starved = Witness(), Witness()
     starved.saw("stopped after 500 ticks, 100 overruns")

@@ -348,7 +348,20 @@ def starvation(log: str, *, counters_are_the_cars: bool = False) -> str | None:
             f"the kernel dropped {at_socket} frames at the daemon's socket, its receive queue "
             "full: the daemon's reader thread was not given the CPU"
         )
+    waited = [float(ms) / 1e3 for ms in re.findall(r"bus socket: .*?longest ([\d.]+) ms", log)]
+    if waited and max(waited) > READER_BEHIND_S:
+        reasons.append(
+            f"a frame waited {max(waited):.2f} s in the daemon's socket: the daemon's reader "
+            "thread was not given the CPU"
+        )
     return "; ".join(reasons) or None
+
+
+READER_BEHIND_S = 0.3
+"""A daemon whose reader thread left a frame this long (s) in the bus socket was starved: it
+controlled on a car three control ticks in the past. (The daemon takes frames up to the HIL's
+stale limit, sim.hil_drive.STALE_PERIODS; a failed drive with a wait longer than this judges the
+VM, not the daemon.)"""
 
 
 SOFTNET_STAT = Path("/proc/net/softnet_stat")
@@ -392,6 +405,45 @@ def assert_holds(speeds: list[float], set_speed: float, why: str) -> None:
     worst, rms = max(map(abs, e)), math.sqrt(sum(x * x for x in e) / len(e))
     print(f"hold {set_speed} m/s: max {worst:.2f}, rms {rms:.3f} m/s")
     assert worst < TRACK_MAX_MPS and rms < TRACK_RMS_MPS, f"max {worst}, rms {rms}\n{why}"
+
+
+def hold_timeline(
+    truth: list[dict[str, float]], replayed: list[dict[str, str]], start: float, end: float
+) -> str:
+    """What a failed hold prints: per second from ``start`` to ``end`` (CLOCK_MONOTONIC s), the
+    car's truth (true speed, the request it holds and the share of its steps that applied it,
+    the torque applied, how far its world ran behind real time) beside the daemon's replayed
+    ticks (its estimate, reference, set speed and request), so a departure says which side
+    left the set speed first (the VM keeps no other trace)."""
+    m0, t0 = (truth[0]["monotonic_s"], truth[0]["time_s"]) if truth else (0.0, 0.0)
+
+    def mean(values: list[float]) -> str:
+        finite = [v for v in values if math.isfinite(v)]
+        return f"{sum(finite) / len(finite):8.2f}" if finite else "       -"
+
+    def num(text: str | None) -> float:
+        return float(text) if text not in (None, "") else math.nan
+
+    out = [
+        "t[s]  true_v  est_v   ref_v   set_v  daemon_nm  car_req_nm applied_nm applied%  car_late_s"
+    ]
+    second = start
+    while second < end:
+        car = [r for r in truth if second <= r["monotonic_s"] < second + 1.0]
+        ticks = [t for t in replayed if second <= num(t["time_s"]) < second + 1.0]
+        late = [(r["monotonic_s"] - m0) - (r["time_s"] - t0) for r in car]
+        share = f"{100.0 * sum(r['request_applied'] for r in car) / len(car):8.0f}" if car else "-"
+        out.append(
+            f"{second - start:4.0f} {mean([r['speed_mps'] for r in car])}"
+            f"{mean([num(t['estimate_mps']) for t in ticks])}"
+            f"{mean([num(t['reference_mps']) for t in ticks])}"
+            f"{mean([num(t['set_speed_mps']) for t in ticks])}"
+            f"{mean([num(t['torque_nm']) for t in ticks])}   "
+            f"{mean([r['request_nm'] for r in car])}   "
+            f"{mean([r['applied_nm'] for r in car])} {share} {mean(late)}"
+        )
+        second += 1.0
+    return "\n".join(out)
 
 
 CAR_LATE_S = 0.1

@@ -31,6 +31,7 @@ from hil.harness import (
 )
 from rpic_can.codec import Codec
 from rpic_can.journal import read_journal
+from sim.hil_drive import BUS_SILENCE_S, STALE_PERIODS
 
 # The steady drive with a 3 % hill at 22 s and a set-speed step down at 30 s.
 DRIVER_SCRIPT = (
@@ -126,7 +127,7 @@ def test_compromised_wheel_bad_crc_frames_and_a_killed_vehicle_ecu(
 
     # The dead vehicle ECU: the service disengages and keeps sending the inactive request.
     assert "ENGAGED -> FAULT" in log, why
-    after = [s for t, s in torque if t >= killed_at + 1.0]
+    after = [s for t, s in torque if t >= killed_at + BUS_SILENCE_S + 0.5]
     assert len(after) >= 0.8 * 2.5 / TICK_S, why
     assert all(s == {"TORQUE_REQUEST": 0.0, "REQUEST_ACTIVE": 0} for s in after), why
 
@@ -153,7 +154,7 @@ resume = true
 """
 FRONT_SILENT_AT_S, ALL_SILENT_AT_S, FAULTS_DRIVE_S = 16.0, 32.0, 36.0
 BRAKE_AT_S = 22.0
-WHEEL_STALE_S = 30 * 0.01  # hil_config: stale_periods 30 × the wheel frames' 10 ms
+WHEEL_STALE_S = STALE_PERIODS * 0.01  # hil_config: stale_periods × the wheel frames' 10 ms
 
 
 @pytest.mark.vcan
@@ -208,7 +209,8 @@ def test_gnss_ramp_stopped_sensors_and_brake_on_a_real_bus(
     assert_holds(hold, 14.0, "")
 
     # Front wheel frames stopped: FL and FR leave the fusion; RL, RR (and GNSS) keep it engaged.
-    front_gone = [s for t, s in status if FRONT_SILENT_AT_S + 1 <= t <= BRAKE_AT_S - 0.5]
+    gone_from = FRONT_SILENT_AT_S + WHEEL_STALE_S + 0.5  # stale, and a status frame later
+    front_gone = [s for t, s in status if gone_from <= t <= BRAKE_AT_S - 0.5]
     assert front_gone and all(
         s["STATE"] == 2 and int(s["TRUSTED_MASK"]) & 0b11 == 0 for s in front_gone
     )

@@ -33,6 +33,7 @@ from hil.harness import (
     Process,
     Witness,
     assert_holds,
+    hold_timeline,
     kill_leftovers,
     read_truth,
     replay_journal,
@@ -167,16 +168,23 @@ requests between two syncs. Measured: 11, in a replay drive with no deadline ski
 
 
 def assert_held_engaged(
-    entries: list[TickEntry], truth: list[dict[str, float]], start: float, end: float, log: str
+    entries: list[TickEntry],
+    truth: list[dict[str, float]],
+    replayed: list[dict[str, str]],
+    start: float,
+    end: float,
+    log: str,
 ) -> None:
     """Engaged on every tick from ``start`` to ``end`` (CLOCK_MONOTONIC s), holding its set
-    speed on the hill, with no fault logged."""
+    speed on the hill, with no fault logged. ``replayed``: the journal's replay, for the
+    timeline a failed hold prints."""
     assert "FAULT" not in log and "received frames by verdict" in log, log
     during = [e for e in entries if start <= e.now_s <= end]
     assert len(during) > 100 and all(e.state is GateState.ENGAGED for e in during), log
     hold = [r["speed_mps"] for r in truth if start + 1.0 <= r["monotonic_s"] <= end]
     assert min(r["grade_percent"] for r in truth if start <= r["monotonic_s"] <= end) == 3.0
-    assert_holds(hold, SET_SPEED, log)
+    why = f"{log}{hold_timeline(truth, replayed, start - 2.0, end)}"
+    assert_holds(hold, SET_SPEED, why)
 
 
 @pytest.mark.vcan
@@ -224,9 +232,9 @@ def test_on_the_secured_bus_every_spoofed_frame_is_dropped_and_the_car_holds(
     print(f"the powertrain ignored: {dict(rejected)}")
     assert rejected["mac"] == spoofed["TORQUE_REQUEST"], (rejected, spoofed)
     assert set(rejected) <= {"mac", "freshness"} and rejected["freshness"] <= SYNC_WAITS, rejected
-    assert_held_engaged(entries, truth, spoof_at, spoof_at + SPOOF_FOR_S, log)
     replayed = replay_journal(tmp_path, tmp_path / "journal.jsonl")
     assert len(replayed) == len(entries)
+    assert_held_engaged(entries, truth, replayed, spoof_at, spoof_at + SPOOF_FOR_S, log)
 
 
 @pytest.mark.vcan
@@ -261,6 +269,6 @@ def test_on_the_secured_bus_replayed_genuine_frames_are_dropped_and_the_car_hold
     print(f"the powertrain ignored: {dict(rejected)} ({old_requests} replayed requests)")
     assert set(rejected) == {"freshness"}, rejected
     assert old_requests <= rejected["freshness"] <= old_requests + SYNC_WAITS, rejected
-    assert_held_engaged(entries, truth, replay_at, replay_at + 2 * RECORD_S, log)
     replayed_ticks = replay_journal(tmp_path, tmp_path / "journal.jsonl")
     assert len(replayed_ticks) == len(entries)
+    assert_held_engaged(entries, truth, replayed_ticks, replay_at, replay_at + 2 * RECORD_S, log)
