@@ -127,7 +127,7 @@ frames from its socket late: on the secured spoof drive, up to 0.30 s with nothi
 host (p99 0.2-0.5 s), 0.76 s with three busy loops on it (docs/vcan-vm.md)."""
 
 BUS_SILENCE_S = 1.0
-"""The HIL daemon's ``validity.bus_silence_s`` (default 0.2 s), for the same reason, s."""
+"""The HIL daemon's ``validity.bus_silence_s`` (default 0.1 s), for the same reason, s."""
 
 
 def hil_config(channel: str, journal: Path | None = None) -> str:
