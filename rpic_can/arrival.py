@@ -18,6 +18,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 MAX_PLAUSIBLE_WAIT_S = 60.0
 """Longest wait (s) taken as a wait: beyond it (or below −CLOCK_TOLERANCE_S) the wall clock
@@ -27,10 +28,10 @@ CLOCK_TOLERANCE_S = 0.01
 """A wait this far below zero (s) is a wall clock slewed in the meantime: taken as no wait."""
 
 
-@dataclass(frozen=True)
-class Arrival:
+class Arrival(NamedTuple):
     """A frame's arrival: ``stamp_s`` on the monotonic clock; ``waited_s`` how long it sat in the
-    socket's queue (None when the kernel's stamp was missing or implausible)."""
+    socket's queue (None when the kernel's stamp was missing or implausible). A named tuple: one
+    is made per received frame, on the reader thread."""
 
     stamp_s: float
     waited_s: float | None
@@ -89,11 +90,11 @@ class SocketWaits:
             return 0.0
         need = math.ceil(q * total)
         seen = 0
-        for index, count in enumerate(self.counts):
+        for index, count in enumerate(self.counts[: len(WAIT_EDGES_S)]):
             seen += count
             if seen >= need:
-                return WAIT_EDGES_S[index] if index < len(WAIT_EDGES_S) else self.longest_s
-        return self.longest_s  # pragma: no cover - the loop always reaches need
+                return WAIT_EDGES_S[index]
+        return self.longest_s  # in the open bin past the last edge
 
     def describe(self) -> str:
         """One line for the stop log."""

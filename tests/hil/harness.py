@@ -357,7 +357,7 @@ def starvation(log: str, *, counters_are_the_cars: bool = False) -> str | None:
     return "; ".join(reasons) or None
 
 
-READER_BEHIND_S = 0.3
+READER_BEHIND_S = 3 * TICK_S
 """A daemon whose reader thread left a frame this long (s) in the bus socket was starved: it
 controlled on a car three control ticks in the past. (The daemon takes frames up to the HIL's
 stale limit, sim.hil_drive.STALE_PERIODS; a failed drive with a wait longer than this judges the
@@ -415,7 +415,7 @@ def hold_timeline(
     the torque applied, how far its world ran behind real time) beside the daemon's replayed
     ticks (its estimate, reference, set speed and request), so a departure says which side
     left the set speed first (the VM keeps no other trace)."""
-    m0, t0 = (truth[0]["monotonic_s"], truth[0]["time_s"]) if truth else (0.0, 0.0)
+    behind = car_behind_s(truth)
 
     def mean(values: list[float]) -> str:
         finite = [v for v in values if math.isfinite(v)]
@@ -429,9 +429,10 @@ def hold_timeline(
     ]
     second = start
     while second < end:
-        car = [r for r in truth if second <= r["monotonic_s"] < second + 1.0]
+        rows = [i for i, r in enumerate(truth) if second <= r["monotonic_s"] < second + 1.0]
+        car = [truth[i] for i in rows]
         ticks = [t for t in replayed if second <= num(t["time_s"]) < second + 1.0]
-        late = [(r["monotonic_s"] - m0) - (r["time_s"] - t0) for r in car]
+        late = [behind[i] for i in rows]
         share = f"{100.0 * sum(r['request_applied'] for r in car) / len(car):8.0f}" if car else "-"
         out.append(
             f"{second - start:4.0f} {mean([r['speed_mps'] for r in car])}"
@@ -452,6 +453,15 @@ quiet VM it runs at most 24–40 ms behind (the cruise and honest drives), on a 
 burner beside the VM it ran 0.23 s behind at the median and 1.08 s at worst."""
 
 
+def car_behind_s(truth: list[dict[str, float]]) -> list[float]:
+    """Per truth row, how far the car's world ran behind real time since its first row, s: the
+    growth of ``monotonic_s − time_s``."""
+    if not truth:
+        return []
+    m0, t0 = truth[0]["monotonic_s"], truth[0]["time_s"]
+    return [(r["monotonic_s"] - m0) - (r["time_s"] - t0) for r in truth]
+
+
 def car_starvation(truth: list[dict[str, float]]) -> str | None:
     """Why the car's own truth says the VM starved it, or None.
 
@@ -463,8 +473,7 @@ def car_starvation(truth: list[dict[str, float]]) -> str | None:
     tracking say nothing about the daemon then."""
     if not truth:
         return None
-    m0, t0 = truth[0]["monotonic_s"], truth[0]["time_s"]
-    behind = [(r["monotonic_s"] - m0) - (r["time_s"] - t0) for r in truth]
+    behind = car_behind_s(truth)
     late = sum(b > CAR_LATE_S for b in behind)
     if late <= STARVED_SHARE * len(behind):
         return None
