@@ -160,22 +160,26 @@ def gate_config(config: ServiceConfig) -> GateConfig:
 
 
 ACCEL_FIT_S = 0.5
-"""The car's acceleration at engagement is the least-squares slope of the fused speed's period
-means over this long, s. From two means it was the difference of two noisy samples: at 10 Hz
-(one tick a period) ≈ 0.4 m/s² of noise, which the reference then started with."""
+"""The car's measured acceleration is the least-squares slope of the fused speed's period
+means over this long, s (the readings as measured, before they are carried forward, against
+the times they were measured, the tick minus their ages: see :meth:`CruiseControl._fuse`).
+From two means it was the difference of two noisy samples: at 10 Hz (one tick a period)
+≈ 0.4 m/s² of noise, which the reference then started with at engagement."""
 
 
-def slope_per_s(values: Sequence[float], step_s: float) -> float:
-    """Least-squares slope of ``values`` sampled every ``step_s`` s, per s (NaN if fewer than
-    two)."""
+def slope_per_s(times_s: Sequence[float], values: Sequence[float]) -> float:
+    """Least-squares slope of ``values`` against ``times_s`` (s), per s; NaN if fewer than two
+    points or the times span less than a microsecond."""
     n = len(values)
-    if n < 2:
+    if n < 2 or len(times_s) != n:
         return math.nan
-    mid = (n - 1) / 2.0
-    mean = sum(values) / n
-    num = sum((i - mid) * (v - mean) for i, v in enumerate(values))
-    den = sum((i - mid) ** 2 for i in range(n))
-    return num / den / step_s
+    t_mean = sum(times_s) / n
+    v_mean = sum(values) / n
+    den = sum((t - t_mean) ** 2 for t in times_s)
+    if den < 1e-12:
+        return math.nan
+    num = sum((t - t_mean) * (v - v_mean) for t, v in zip(times_s, values, strict=True))
+    return num / den
 
 
 MAX_REFERENCE_DELAY_S = 1.0
@@ -297,11 +301,17 @@ class CruiseControl:
         self._last_sent_nm = math.nan
         self._governed = False
         self.governed_periods = 0
-        # The last period means of the fused speed (a gap restarts it): the car's acceleration.
-        self._period_means: deque[float] = deque(
-            maxlen=max(2, round(ACCEL_FIT_S / config.loop.control_period_s) + 1)
-        )
+        # The last period means of the fused speed before it was carried forward, and of the
+        # times its readings were measured (a gap restarts them): the car's acceleration.
+        fit_points = max(2, round(ACCEL_FIT_S / config.loop.control_period_s) + 1)
+        self._period_means: deque[float] = deque(maxlen=fit_points)
+        self._period_times_s: deque[float] = deque(maxlen=fit_points)
+        self._acc_measured = 0.0  # Σ over the period's ticks of the fused speed not carried
+        self._acc_measured_at_s = 0.0  # Σ of the times that speed was measured at
         self._measured_accel_mps2 = math.nan
+        # This tick's fused speed before carrying, and when its readings were measured (s).
+        self._measured_mps = math.nan
+        self._measured_at_s = math.nan
         self._reference_from_mps = math.nan
         self._reference_ticks = 0
         self._reference_span_ticks = self._period_ticks  # ticks from _reference_from to its end
@@ -385,6 +395,8 @@ class CruiseControl:
             self._acc_estimate += fused.estimate
             self._acc_variance += fused.variance
             self._acc_fused += 1
+            self._acc_measured += self._measured_mps
+            self._acc_measured_at_s += self._measured_at_s
         if math.isfinite(applied):
             self._acc_applied += applied
             self._acc_applied_n += 1
@@ -486,7 +498,13 @@ class CruiseControl:
         all the sensors it trusted.
 
         Each speed is carried forward to the tick by its age (at most
-        ``fusion.max_age_compensation_s``) times the car's measured acceleration. The age is
+        ``fusion.max_age_compensation_s``) times the car's measured acceleration. That
+        acceleration is fitted to what was measured, not to what was carried: the fused speed
+        with every carry taken out again, against the tick minus its readings' ages (their
+        fusion weights' mean). Fitted to the carried speed it fed on itself — the carry raises
+        the slope that sets the carry — and with frames that waited 0.25 s in the socket (the
+        VM under load, stop 28's landing) it rang at ±1 m/s² and pulled the fused speed 1.7 m/s
+        off the car. The age is
         counted in ticks: how many ticks this reading has been the latest of its sensor (ticks
         run: deadlines an overrun skipped are not counted), so that a decision does not depend
         on receive times to the microsecond (a replay from a bus log has the bus's times, not
@@ -504,6 +522,7 @@ class CruiseControl:
         returned are those fused (compensated)."""
         speeds: list[float] = []
         y, c = [], []  # whitened readings and gains of the valid sensors
+        carried, lags = [], []  # per valid sensor: m/s carried forward; s since received
         accel = self._measured_accel_mps2 if math.isfinite(self._measured_accel_mps2) else 0.0
         max_age = self._max_age_s
         tick_s = self._tick_s
@@ -540,18 +559,22 @@ class CruiseControl:
                 std = max(std, reading.accuracy_mps or std)
             gain = self._gain_list[i]
             measured = reading.speed_mps
-            if max_age > 0.0 and received is not None:
-                age = max(self._reading_ticks[i] * tick_s, now_s - received - self._on_time_s[i])
-                if age > 0.0:
-                    measured += gain * accel * min(age, max_age)
+            lag_s = self._reading_ticks[i] * tick_s  # the reading's age, s
+            if received is not None:
+                lag_s = max(lag_s, now_s - received - self._on_time_s[i])
+            carry_s = min(lag_s, max_age)  # how long it is carried forward, s
             if compensate and position is None and comp.gnss_latency_s > 0.0:
-                measured += gain * accel * comp.gnss_latency_s
+                carry_s += comp.gnss_latency_s
+                lag_s += comp.gnss_latency_s
+            measured += gain * accel * carry_s
+            carry = accel * carry_s
             if compensate and position is not None:
                 w = len(wheel_speeds)
                 centre = centre_speed_mps(
                     position, measured / gain, yaw, comp.track_width_m, comp.wheelbase_m
                 )
                 speed = centre / corrections[w]
+                carry /= corrections[w]
                 noise = std / gain
                 tolerance = self.calibration.tolerance(w) * abs(speed)
                 wheel_speeds.append(centre)
@@ -561,7 +584,10 @@ class CruiseControl:
             speeds.append(measured / gain)
             y.append(measured / std)
             c.append(gain / std)
+            carried.append(carry)
+            lags.append(lag_s)
         if not y:
+            self._measured_mps = self._measured_at_s = math.nan
             return speeds, None, (False,) * len(speeds)
         m_allowed = max_corrupted(len(y))
         m_config = self.config.fusion.max_corrupted
@@ -574,6 +600,22 @@ class CruiseControl:
             significance=self.config.fusion.significance,
         )
         trusted = self._expand(tuple(bool(t) for t in fused.mask), speeds)
+        # The estimate is Σ c²·speed / Σ c² over the trusted sensors: without the carries and
+        # at the tick minus the weights' mean age, it is what the sensors measured, and when.
+        weight = weighted_carry = weighted_lag = 0.0
+        for ci, carry, lag_s, t in zip(c, carried, lags, fused.mask, strict=True):
+            if t:
+                ci2 = ci * ci
+                weight += ci2
+                weighted_carry += ci2 * carry
+                weighted_lag += ci2 * lag_s
+        if weight > 0.0:
+            self._measured_mps = fused.estimate - weighted_carry / weight
+            # On the clock of ticks run, as the ages are: a replay from a bus log, with other
+            # tick times, fits the same slope.
+            self._measured_at_s = self._tick * tick_s - weighted_lag / weight
+        else:
+            self._measured_mps = self._measured_at_s = math.nan
         if compensate and self._wheels:
             wheel_trusted = [t for t, wheel in zip(trusted, self._positions, strict=True) if wheel]
             self.calibration.update(
@@ -608,16 +650,21 @@ class CruiseControl:
         """
         n = self._acc_fused
         estimate = self._acc_estimate / n if n else math.nan
+        measured = self._acc_measured / n if n else math.nan
+        measured_at_s = self._acc_measured_at_s / n if n else math.nan
+        self._acc_measured = self._acc_measured_at_s = 0.0
         # Variance of a mean of n estimates with independent noise: Σ var / n².
         information = n * n / self._acc_variance if n and self._acc_variance > 0 else 0.0
         applied_mean = self._acc_applied / self._acc_applied_n if self._acc_applied_n else math.nan
         self._acc_estimate = self._acc_variance = self._acc_applied = 0.0
         self._acc_fused = self._acc_applied_n = 0
-        if math.isfinite(estimate):
-            self._period_means.append(estimate)
+        if math.isfinite(measured) and math.isfinite(measured_at_s):
+            self._period_means.append(measured)
+            self._period_times_s.append(measured_at_s)
         else:
             self._period_means.clear()
-        self._measured_accel_mps2 = slope_per_s(self._period_means, self._period_s)
+            self._period_times_s.clear()
+        self._measured_accel_mps2 = slope_per_s(self._period_times_s, self._period_means)
         engaged = self.gate.state is GateState.ENGAGED
         if not engaged and math.isfinite(estimate):
             self.reference.reset(estimate)

@@ -271,17 +271,73 @@ def test_the_acceleration_taken_over_is_a_fit_not_a_difference_of_two_noisy_mean
 
     rng = np.random.default_rng(0)
     # A car at 1.5 m/s², its period means (0.1 s) with 0.03 m/s of noise each.
-    means = [10.0 + 1.5 * 0.1 * i + rng.normal(0.0, 0.03) for i in range(6)]
-    assert slope_per_s(means, 0.1) == pytest.approx(1.5, abs=0.25)
-    assert slope_per_s([1.0, 2.0], 0.5) == pytest.approx(2.0)
-    assert math.isnan(slope_per_s([1.0], 0.1))
+    times = [0.1 * i for i in range(6)]
+    means = [10.0 + 1.5 * t + rng.normal(0.0, 0.03) for t in times]
+    assert slope_per_s(times, means) == pytest.approx(1.5, abs=0.25)
+    assert slope_per_s([0.0, 0.5], [1.0, 2.0]) == pytest.approx(2.0)
+    assert slope_per_s([3.0, 3.2, 3.3], [1.0, 1.4, 1.6]) == pytest.approx(2.0)  # uneven times
+    assert math.isnan(slope_per_s([0.0], [1.0]))
+    assert math.isnan(slope_per_s([2.0, 2.0], [1.0, 3.0]))  # no time between them
     # Over many cars the fit's spread is a fifth of the two-point difference's.
     fits, pairs = [], []
     for _ in range(2000):
         noisy = [rng.normal(0.0, 0.03) for _ in range(6)]
-        fits.append(slope_per_s(noisy, 0.1))
+        fits.append(slope_per_s(times, noisy))
         pairs.append((noisy[-1] - noisy[-2]) / 0.1)
     assert np.std(fits) < 0.25 * np.std(pairs)
+
+
+def test_frames_that_waited_in_the_socket_do_not_feed_the_acceleration_carrying_them() -> None:
+    """Every frame waits 0.25 s (± 0.05 s) in the socket before the loop reads it, as in the vcan
+    VM under load, while the car cruises, accelerates at 1.5 m/s² for 4 s and cruises again. Each
+    reading is carried forward by its age (capped at 0.25 s) times the measured acceleration;
+    that acceleration is fitted to the readings as measured, at the times they were received.
+    Fitted to the carried fused speed it fed on itself (it set the carry that raised its own
+    slope): away from the two changes of acceleration it was up to 1.02 m/s² off the car, and
+    the fused speed 0.153 m/s rms off it, where the fit of what was measured is 0.07 m/s² and
+    0.073 m/s off."""
+    from rpic_can.cruise import CruiseControl
+    from rpic_can.validity import Latest, ReceiveSnapshot, SpeedReading
+
+    config = ServiceConfig()
+    cruise = CruiseControl(config)
+    rng = np.random.default_rng(0)
+    tick = config.loop.tick_s
+    names = config.sensor_names
+    period = {n: 0.1 if n == "GNSS" else 0.01 for n in names}
+
+    def speed(t: float) -> float:
+        return 20.0 + 1.5 * min(max(t - 3.0, 0.0), 4.0)
+
+    def accel(t: float) -> float:
+        return 1.5 if 3.0 <= t < 7.0 else 0.0
+
+    unknown: Latest[object] = Latest(False, None, None, None)
+    latest: dict[str, SpeedReading] = {n: SpeedReading(n, False, None, None) for n in names}
+    sent_next = dict.fromkeys(names, 0.0)
+    in_socket: list[tuple[float, str, float, float]] = []  # (read at, sensor, received, value)
+    accel_errors, speed_errors = [], []
+    for k in range(int(9.0 / tick)):
+        now = k * tick
+        for n in names:
+            while sent_next[n] <= now:
+                t = sent_next[n]
+                value = config.sensors.by_name(n).gain * speed(t) + rng.normal(0.0, 0.05)
+                in_socket.append((t + 0.25 + abs(rng.normal(0.0, 0.05)), n, t, value))
+                sent_next[n] += period[n]
+        in_socket.sort()
+        while in_socket and in_socket[0][0] <= now:
+            _, n, received, value = in_socket.pop(0)
+            latest[n] = SpeedReading(n, True, value, received)
+        snapshot = ReceiveSnapshot(now, dict(latest), unknown, unknown, False, {})  # type: ignore[arg-type]
+        result = cruise.tick(snapshot)
+        steady = now > 1.0 and not (2.9 < now < 4.2 or 6.9 < now < 8.2)
+        if steady:
+            accel_errors.append(cruise._measured_accel_mps2 - accel(now))
+            speed_errors.append(result.estimate_mps - speed(now))
+    assert np.all(np.isfinite(accel_errors))
+    assert np.max(np.abs(accel_errors)) < 0.25
+    assert np.sqrt(np.mean(np.square(speed_errors))) < 0.1
 
 
 def test_a_late_frame_is_carried_forward_by_the_cars_acceleration() -> None:
