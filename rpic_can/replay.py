@@ -17,7 +17,8 @@ From a plain bus log (candump ``-L`` ``.log``, ``.asc``, ``.blf``, anything
 :class:`can.LogReader` reads) the replay is approximate: the log does not say which frames each
 tick drained, when exactly each tick ran, or which faults the loop forced. Ticks are then
 reconstructed either from the daemon's own TORQUE_REQUEST frames as tick markers (the frames
-logged before the k-th request make up tick k, evaluated at that request's timestamp) or at the
+logged before the k-th request make up tick k, evaluated at that request's timestamp; none
+before the first request, as the daemon drops what arrived before its first deadline) or at the
 configured rate from the first frame; frames on the daemon's own ids (TORQUE_REQUEST,
 RPIC_STATUS) are not fed. The faults the loop forced (loop overrun, send failures, internal
 error) are taken from the daemon's RPIC_STATUS frames when the log has them: a status frame
@@ -835,6 +836,10 @@ def _marker_ticks(
         now = last_s = max(now, last_s)  # a request logged a little out of order
         if t0 is None:
             t0 = now
+            # The daemon drops what arrived before its first deadline (its start-up's traffic),
+            # and its first tick runs at once: so the replay feeds nothing before the first
+            # request (a log that starts mid-drive has lost that tick's frames anyway).
+            pending = []
             logged_counter = frame.data[1] & 0x0F if len(frame.data) > 1 else 0
             engine.loop.torque_counter = logged_counter  # align the counters with the daemon's
         out = engine.tick(now, 0.0, pending, forced)

@@ -389,7 +389,12 @@ class _FrameQueue(can.Listener):
     in tests) a frame arrives when it is read.
 
     In the secured profile each frame is verified here, on the receive thread, as it arrives:
-    the loop gets the authentic PDUs, and what was dropped and why (:attr:`dropped`)."""
+    the loop gets the authentic PDUs, and what was dropped and why (:attr:`dropped`).
+
+    Frames that arrived before the loop's first deadline (:meth:`start_at`) are dropped, not
+    queued: what the bus sent while the daemon started (a restart with the car driving) is
+    history, and tick 0 decoding all of it latched LOOP_OVERRUN in the VM on every restart.
+    They are counted in :attr:`discarded`; their waits are not among :attr:`waits`."""
 
     def __init__(
         self,
@@ -407,12 +412,31 @@ class _FrameQueue(can.Listener):
         self.kernel_stamps = kernel_stamps
         self.waits = SocketWaits()
         self.errors = 0
+        self.accept_from_s = -math.inf
+        """Frames that arrived before this (monotonic s) are dropped: see :meth:`start_at`."""
+        self.discarded = 0
+
+    def start_at(self, start_s: float) -> int:
+        """Take only frames that arrive from ``start_s`` (monotonic s) on; drop those queued.
+
+        Returns how many queued frames were dropped. The socket waits start over: they are
+        the loop's, not the start-up's. A frame the reader thread had stamped before this call
+        and queues just after it reaches the loop as a late frame (the validity layer judges
+        its age); one at most."""
+        self.accept_from_s = start_s
+        queued = len(self.frames)
+        self.frames.clear()
+        self.discarded += queued
+        self.waits = SocketWaits()
+        return queued
 
     def _arrived(self, msg: can.Message) -> float:
+        """The frame's arrival, monotonic s; its wait is counted if it is not dropped."""
         if not self.kernel_stamps:
             return self._clock()
         came = arrival(self._clock(), self._wall_clock(), msg.timestamp)
-        self.waits.add(came.waited_s)
+        if came.stamp_s >= self.accept_from_s:
+            self.waits.add(came.waited_s)
         return came.stamp_s
 
     def on_message_received(self, msg: can.Message) -> None:
@@ -421,8 +445,11 @@ class _FrameQueue(can.Listener):
             msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame
         ):
             now = self._arrived(msg)
+            # Verified even when dropped: a sync frame moves the freshness on.
             verdict = link.receive(msg.arbitration_id, bytes(msg.data), now)
-            if isinstance(verdict, bytes):
+            if now < self.accept_from_s:
+                self.discarded += 1
+            elif isinstance(verdict, bytes):
                 self.frames.append((msg.arbitration_id, verdict, now))
             elif verdict is not None:
                 self.dropped.append((msg.arbitration_id, verdict.value, now))
@@ -430,7 +457,11 @@ class _FrameQueue(can.Listener):
         if not is_classic_data_frame(msg):
             self.errors += msg.is_error_frame
             return
-        self.frames.append((msg.arbitration_id, bytes(msg.data), self._arrived(msg)))
+        now = self._arrived(msg)
+        if now < self.accept_from_s:
+            self.discarded += 1
+        else:
+            self.frames.append((msg.arbitration_id, bytes(msg.data), now))
 
     def on_error(self, exc: Exception) -> None:
         self.errors += 1
@@ -523,6 +554,12 @@ class CruiseService:
     def last_result(self) -> TickResult | None:
         return self._last
 
+    @property
+    def frames_before_start(self) -> int:
+        """Frames dropped because they arrived before the loop's first deadline (the bus's
+        traffic while the daemon started); the journal holds none of them."""
+        return self._queue.discarded
+
     def run(self, duration_s: float | None = None) -> None:
         """Run until :meth:`stop` (or for ``duration_s``), then shut down cleanly.
 
@@ -580,6 +617,9 @@ class CruiseService:
             self.config.loop.control_period_s,
         )
         start = self.clock()
+        dropped = self._queue.start_at(start)
+        if dropped:
+            log.info("start-up: %d frames that arrived before the first tick dropped", dropped)
         end = start + duration_s if duration_s is not None else math.inf
         next_watchdog = start
         try:

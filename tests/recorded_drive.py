@@ -73,6 +73,8 @@ class Drive:
         ticks, overruns, tx_errors: the loop's counters at the end.
         stall_tick: the tick (index in ticks run) that stalled for ``STALL_S``.
         fail_sends_ticks: the ticks whose sends failed.
+        before_start: the car's frames the daemon dropped because they arrived before its
+            first deadline (they lead the bus log and are not in the journal).
     """
 
     directory: Path
@@ -86,6 +88,7 @@ class Drive:
     tx_errors: int
     stall_tick: int
     fail_sends_ticks: range
+    before_start: int
 
     @property
     def journal_files(self) -> list[Path]:
@@ -187,6 +190,7 @@ def recorded_drive() -> Drive:
         tx_errors=service.stats.tx_errors,
         stall_tick=stall_tick[0],
         fail_sends_ticks=range(fail_from[0], fail_from[0] + FAIL_SENDS),
+        before_start=service.frames_before_start,
     )
 
 

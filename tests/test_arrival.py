@@ -98,3 +98,32 @@ def test_the_reader_stamps_a_socketcan_frame_with_its_kernel_time_and_validity_s
     naive = _FrameQueue(lambda: mono[0])
     naive.on_message_received(wheel_frame(codec, 2, 49.0 + WALL_MINUS_MONOTONIC_S))
     assert [t for _, _, t in naive.frames] == [50.0] and naive.waits.stamped == 0
+
+
+def test_frames_that_arrived_before_the_first_tick_never_reach_the_loop() -> None:
+    """A restarted daemon opens its socket while the car drives: what arrived before its first
+    deadline (here 2 s of start-up) is dropped, queued or still in the socket, and counted;
+    tick 0 gets only frames from its start on (it decoded the whole backlog, and latched
+    LOOP_OVERRUN, on every restart in the VM). The waits start over with the loop."""
+    codec = Codec()
+    mono, wall = [50.0], [50.0 + WALL_MINUS_MONOTONIC_S]
+    queue = _FrameQueue(lambda: mono[0], kernel_stamps=True, wall_clock=lambda: wall[0])
+    queue.on_message_received(wheel_frame(codec, 0, 48.0 + WALL_MINUS_MONOTONIC_S))
+    queue.on_message_received(wheel_frame(codec, 1, 49.0 + WALL_MINUS_MONOTONIC_S))
+    assert len(queue.frames) == 2 and queue.waits.longest_s == pytest.approx(2.0)
+    assert queue.start_at(50.0) == 2
+    assert not queue.frames and queue.waits.stamped == 0
+    # The reader, behind, reads the rest of the start-up backlog, then the first tick's frame.
+    queue.on_message_received(wheel_frame(codec, 2, 49.99 + WALL_MINUS_MONOTONIC_S))
+    mono[0], wall[0] = 50.02, 50.02 + WALL_MINUS_MONOTONIC_S
+    queue.on_message_received(wheel_frame(codec, 3, 50.01 + WALL_MINUS_MONOTONIC_S))
+    assert [t for _, _, t in queue.frames] == [pytest.approx(50.01)]
+    assert queue.discarded == 3
+    assert queue.waits.stamped == 1 and queue.waits.longest_s == pytest.approx(0.01)
+    # Stamped when read (python-can's virtual bus): what was read before the start is dropped.
+    naive = _FrameQueue(lambda: mono[0])
+    naive.on_message_received(wheel_frame(codec, 4, 0.0))
+    assert naive.start_at(50.03) == 1 and not naive.frames
+    mono[0] = 50.04
+    naive.on_message_received(wheel_frame(codec, 5, 0.0))
+    assert [t for _, _, t in naive.frames] == [50.04] and naive.discarded == 1

@@ -209,12 +209,16 @@ def test_the_journal_says_what_the_bus_saw(drive: Drive) -> None:
     logged = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(drive.bus_log))]
     ecu_frames = [f for f in logged if f[0] not in (0x100, 0x300)]
     drained = [(i, d) for t in read_journal(drive.journal_files) for i, d, _ in t.frames]
-    assert drained == ecu_frames[: len(drained)]  # every frame, in order, none invented
+    # The car drove while the service started: what came before its first deadline was
+    # dropped (and counted); from there every frame, in order, none invented.
+    assert drive.before_start > 0
+    assert drained == ecu_frames[drive.before_start : drive.before_start + len(drained)]
     # Left over: what the car sent after the last tick (while the service shut down), and at
     # most a tick's worth that arrived during the last tick, before the final request.
     final_at = max(n for n, f in enumerate(logged) if f[0] == 0x100)
     before_final = sum(f[0] not in (0x100, 0x300) for f in logged[:final_at])
-    assert 0 <= before_final - len(drained) <= 5, (before_final, len(drained), len(ecu_frames))
+    left = before_final - drive.before_start - len(drained)
+    assert 0 <= left <= 5, (before_final, drive.before_start, len(drained), len(ecu_frames))
 
 
 def test_the_drive_rotated_once_into_two_segments(drive: Drive) -> None:

@@ -317,6 +317,8 @@ def input_ticks(drive: Drive) -> list[tuple[int, int]]:
             requests += 1
         elif m.arbitration_id != STATUS_ID:
             logged.append(requests)
+    # The frames the daemon dropped as older than its first deadline lead the log.
+    logged = logged[drive.before_start :]
     return list(zip(logged, drained, strict=False))  # the log goes on after the last tick
 
 
