@@ -503,16 +503,17 @@ class CruiseControl:
         with every carry taken out again, against the tick minus its readings' ages (their
         fusion weights' mean). Fitted to the carried speed it fed on itself — the carry raises
         the slope that sets the carry — and with frames that waited 0.25 s in the socket (the
-        VM under load, stop 28's landing) it rang at ±1 m/s² and pulled the fused speed 1.7 m/s
-        off the car. The age is
-        counted in ticks: how many ticks this reading has been the latest of its sensor (ticks
-        run: deadlines an overrun skipped are not counted), so that a decision does not depend
-        on receive times to the microsecond (a replay from a bus log has the bus's times, not
-        the daemon's). A frame that arrived late — older than two of its message's cycle times
-        when drained — is carried by that excess if it is larger. A sensor's lie is not changed
-        by it; delaying frames moves a reading by at most the cap times the acceleration. What
-        each rule was measured to cost or fix is in docs/controller.md ("Held and late readings
-        carried forward").
+        VM under load, stop 28's landing) it rang at ±1 m/s² and pulled the fused speed
+        1.7 m/s off the car.
+
+        The age is counted in ticks: how many ticks this reading has been the latest of its
+        sensor (ticks run: deadlines an overrun skipped are not counted), so that a decision
+        does not depend on receive times to the microsecond (a replay from a bus log has the
+        bus's times, not the daemon's). A frame that arrived late — older than two of its
+        message's cycle times when drained — is carried by that excess if it is larger. A
+        sensor's lie is not changed by it; delaying frames moves a reading by at most the cap
+        times the acceleration. What each rule was measured to cost or fix is in
+        docs/controller.md ("Held and late readings carried forward").
 
         Then the honest-sensor compensation (:mod:`rpic_can.sensor_compensation`, unless
         ``compensation.enabled`` is false): the GNSS speed is carried forward by its latency;
@@ -522,7 +523,7 @@ class CruiseControl:
         returned are those fused (compensated)."""
         speeds: list[float] = []
         y, c = [], []  # whitened readings and gains of the valid sensors
-        carried, lags = [], []  # per valid sensor: m/s carried forward; s since received
+        carried, lags = [], []  # per valid sensor: m/s carried forward; its age, s
         accel = self._measured_accel_mps2 if math.isfinite(self._measured_accel_mps2) else 0.0
         max_age = self._max_age_s
         tick_s = self._tick_s
