@@ -291,7 +291,7 @@ def test_frames_that_waited_in_the_socket_do_not_feed_the_acceleration_carrying_
     """Every frame waits 0.25 s (± 0.05 s) in the socket before the loop reads it, as in the vcan
     VM under load, while the car cruises, accelerates at 1.5 m/s² for 4 s and cruises again. Each
     reading is carried forward by its age (capped at 0.25 s) times the measured acceleration;
-    that acceleration is fitted to the readings as measured, at the times they were received.
+    that acceleration is fitted to the readings as measured, at the tick minus their ages.
     Fitted to the carried fused speed it fed on itself (it set the carry that raised its own
     slope): away from the two changes of acceleration it was up to 1.02 m/s² off the car, and
     the fused speed 0.153 m/s rms off it, where the fit of what was measured is 0.07 m/s² and
