@@ -169,9 +169,15 @@ From two means it was the difference of two noisy samples: at 10 Hz (one tick a 
 
 def slope_per_s(times_s: Sequence[float], values: Sequence[float]) -> float:
     """Least-squares slope of ``values`` against ``times_s`` (s), per s; NaN if fewer than two
-    points or the times span less than a microsecond."""
+    points or the times span less than a microsecond.
+
+    Raises:
+        ValueError: ``times_s`` and ``values`` differ in length.
+    """
     n = len(values)
-    if n < 2 or len(times_s) != n:
+    if len(times_s) != n:
+        raise ValueError(f"times_s: {len(times_s)} times for {n} values")
+    if n < 2:
         return math.nan
     t_mean = sum(times_s) / n
     v_mean = sum(values) / n
@@ -503,8 +509,7 @@ class CruiseControl:
         with every carry taken out again, against the tick minus its readings' ages (their
         fusion weights' mean). Fitted to the carried speed it fed on itself — the carry raises
         the slope that sets the carry — and with frames that waited 0.25 s in the socket (the
-        VM under load, stop 28's landing) it rang at ±1 m/s² and pulled the fused speed
-        1.7 m/s off the car.
+        HIL VM under load) it rang at ±1 m/s² and pulled the fused speed 1.7 m/s off the car.
 
         The age is counted in ticks: how many ticks this reading has been the latest of its
         sensor (ticks run: deadlines an overrun skipped are not counted), so that a decision
@@ -653,11 +658,11 @@ class CruiseControl:
         estimate = self._acc_estimate / n if n else math.nan
         measured = self._acc_measured / n if n else math.nan
         measured_at_s = self._acc_measured_at_s / n if n else math.nan
-        self._acc_measured = self._acc_measured_at_s = 0.0
         # Variance of a mean of n estimates with independent noise: Σ var / n².
         information = n * n / self._acc_variance if n and self._acc_variance > 0 else 0.0
         applied_mean = self._acc_applied / self._acc_applied_n if self._acc_applied_n else math.nan
         self._acc_estimate = self._acc_variance = self._acc_applied = 0.0
+        self._acc_measured = self._acc_measured_at_s = 0.0
         self._acc_fused = self._acc_applied_n = 0
         if math.isfinite(measured) and math.isfinite(measured_at_s):
             self._period_means.append(measured)

@@ -278,6 +278,8 @@ def test_the_acceleration_taken_over_is_a_fit_not_a_difference_of_two_noisy_mean
     assert slope_per_s([3.0, 3.2, 3.3], [1.0, 1.4, 1.6]) == pytest.approx(2.0)  # uneven times
     assert math.isnan(slope_per_s([0.0], [1.0]))
     assert math.isnan(slope_per_s([2.0, 2.0], [1.0, 3.0]))  # no time between them
+    with pytest.raises(ValueError, match="times_s: 3 times for 2 values"):
+        slope_per_s([0.0, 0.1, 0.2], [1.0, 2.0])
     # Over many cars the fit's spread is a fifth of the two-point difference's.
     fits, pairs = [], []
     for _ in range(2000):
