@@ -35,8 +35,9 @@ CHANNEL_ENV = "RPIC_CAN_VCAN_CHANNEL"
 ARTIFACTS_ENV = "RPIC_CAN_HIL_ARTIFACTS"  # dev.py hil: out/hil (copied back from the VM)
 CAN_UTILS = ("candump", "cansend", "cangen")
 RCVLIST = Path("/proc/net/can/rcvlist_all")
-RERUN_DELAY_S = 10.0
-"""Pause before a starved test runs again, for a burst of load on the host to pass."""
+RERUN_DELAY_S = 30.0
+"""Pause before a starved test runs again, for a burst of load on the host to pass (10 s until
+2026-12-24: the landing's three flood attempts, 10 s apart, were all starved)."""
 WITNESS = pytest.StashKey[Witness]()
 SESSION_START = pytest.StashKey[float]()
 PASSED_STARVED = pytest.StashKey[list[str]]()

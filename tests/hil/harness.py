@@ -489,8 +489,12 @@ def read_truth(path: Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(src)]
 
 
-RERUNS = 2
-"""How many times a HIL test whose failure the VM's starvation explains is run again."""
+RERUNS = 4
+"""How many times a HIL test whose failure the VM's starvation explains is run again. Four: the
+landing CI of 2026-12-24 ran the flood drive three times on a loaded host, each time starved
+(candump kept 9338–10128 of 40025 flood frames, a quiet VM 16500), and the suite failed on it.
+Only a drive the witness or the check itself calls starved runs again; the checks are the same
+on every attempt, and RERUN_UNTIL_S still ends the reruns in time."""
 
 RERUN_UNTIL_S = 3000.0
 """A rerun starts only this long (s) into the vcan session: one more test (TEST_BUDGET_S, then
