@@ -28,7 +28,6 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from scipy.special import chdtri
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -185,8 +184,12 @@ def _subset_tables(n: int, m: int) -> tuple[FloatArray, FloatArray, FloatArray]:
 @lru_cache(maxsize=512)
 def _chi2_threshold(dof: int, significance: float) -> float:
     """The chi-square quantile a statistic with ``dof`` degrees of freedom exceeds with
-    probability ``significance`` (``scipy.stats.chi2.isf``; ``scipy.special`` is imported
-    instead of ``scipy.stats``, which alone would add 0.4 s to the daemon's start)."""
+    probability ``significance`` (``scipy.stats.chi2.isf``). ``scipy.special`` is imported
+    here, on the first call, not with the module: only the ``chi2`` policy needs it, and the
+    import is 0.3 s of every process that imports the fusion (the daemon, the simulated car);
+    ``scipy.stats`` would add 0.4 s more."""
+    from scipy.special import chdtri
+
     return float(chdtri(dof, significance)) if dof > 0 else 0.0
 
 
