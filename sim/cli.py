@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import importlib
 import math
 import sys
 import tempfile
@@ -58,12 +59,23 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
-def commands() -> tuple[Register, ...]:
-    """The subcommands' registration functions, in the order ``--help`` lists them."""
-    # Imported here, not at the top: the subcommands import this module's argument types.
-    from sim import cmd_attack, cmd_monte_carlo, cmd_run, cmd_vehicle
+COMMAND_MODULES: dict[str, str] = {
+    "run": "sim.cmd_run",
+    "monte-carlo": "sim.cmd_monte_carlo",
+    "vehicle": "sim.cmd_vehicle",
+    "attack": "sim.cmd_attack",
+}
+"""Each subcommand's name → the module that registers it, in the order ``--help`` lists them."""
 
-    return (cmd_run.register, cmd_monte_carlo.register, cmd_vehicle.register, cmd_attack.register)
+
+def commands(only: str | None = None) -> tuple[Register, ...]:
+    """The subcommands' registration functions, in the order ``--help`` lists them; ``only``:
+    just that subcommand's (a name of :data:`COMMAND_MODULES`), so that running one imports
+    only its module — ``vehicle`` and ``attack`` start in the HIL VM, where the simulations'
+    imports (SciPy, the service) would cost tens of seconds each."""
+    # Imported here, not at the top: the subcommands import this module's argument types.
+    names = [only] if only is not None else list(COMMAND_MODULES)
+    return tuple(importlib.import_module(COMMAND_MODULES[n]).register for n in names)
 
 
 def int_at_least(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
@@ -160,8 +172,9 @@ def open_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
         ) from None
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The parser with every registered subcommand."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser with every registered subcommand, or with ``only`` that one
+    (:func:`commands`)."""
     parser = argparse.ArgumentParser(
         prog="python -m sim",
         description="Simulate the paper's Section 5, compare methods, run the vehicle ECU.",
@@ -170,9 +183,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    for register in commands():
+    for register in commands(only):
         register(sub)
     return parser
+
+
+def _named_command(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` names when its first argument is one (else None: ``--help``,
+    ``--version``, a typo — the full parser answers those)."""
+    return argv[0] if argv and argv[0] in COMMAND_MODULES else None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -181,7 +200,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     A bad argument exits with status 2 (argparse's ``SystemExit``); a :class:`UsageError`
     raised by the subcommand is printed as ``python -m sim CMD: error: ...`` and returns 2.
     """
-    args = build_parser().parse_args(argv)
+    given = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser(_named_command(given)).parse_args(given)
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         return func(args)

@@ -22,7 +22,7 @@ from rpic_can.keys import KeyFileError, load_key_file
 from rpic_can.secoc import SecurityConfig
 from rpic_can.secure_bus import SecureLink, sync_id
 from sim.cli import HelpFormatter, UsageError, float_above, float_at_least, int_at_least, open_bus
-from sim.demo import demo_script, parse_attack
+from sim.demo_drive import demo_script, parse_attack
 from sim.ecu import (
     REQUEST_TIMEOUT_S,
     WHEELS,

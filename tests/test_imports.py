@@ -58,6 +58,31 @@ def test_the_daemon_and_the_bus_tools_start_without_the_heavy_libraries(code: st
     assert not heavy, f"{code!r} imports {heavy[:5]}"
 
 
+@pytest.mark.parametrize("command", ["vehicle", "attack"])
+def test_the_car_and_the_attacker_start_without_the_service_and_scipy(command: str) -> None:
+    """``python -m sim vehicle|attack`` builds only its own parser and imports neither the
+    service, its controller nor SciPy (in the HIL VM they made the car's start about a minute;
+    measured here: 1.30 s → 0.68 s for the car, 1.42 s → 0.58 s for the attacker)."""
+    loaded = _imported(
+        f"import sim.cli; sim.cli.build_parser(sim.cli._named_command([{command!r}]))"
+    )
+    unwanted = {"rpic_can.service", "rpic_can.cruise", "rpic_can.control", "scipy"}
+    assert f"sim.cmd_{command}" in loaded
+    assert not unwanted & loaded, sorted(unwanted & loaded)
+    others = {f"sim.cmd_{c}" for c in ("run", "monte_carlo", "vehicle", "attack")}
+    assert loaded & others == {f"sim.cmd_{command}"}
+
+
+def test_the_full_parser_still_lists_every_subcommand() -> None:
+    """``python -m sim --help`` (no subcommand named) builds them all."""
+    from sim import cli
+
+    assert cli._named_command(["--help"]) is None
+    assert cli._named_command(["vehicl"]) is None
+    choices = cli.build_parser()._subparsers._group_actions[0].choices  # type: ignore[union-attr]
+    assert list(choices) == list(cli.COMMAND_MODULES)
+
+
 @pytest.mark.parametrize("heavy", ["scipy.stats", "scipy.signal", "matplotlib"])
 def test_the_probe_sees_each_heavy_import(heavy: str) -> None:
     """The check above can fail: importing any of them is seen."""
