@@ -13,6 +13,7 @@ import pytest
 from hil import harness
 from hil.harness import (
     RERUN_UNTIL_S,
+    RERUNS,
     STARVED,
     TEST_BUDGET_S,
     Budget,
@@ -290,12 +291,15 @@ def test_the_vcan_suite_runs_a_starved_test_again_and_a_failed_check_once(
     (drives / "test_drives.py").write_text(textwrap.dedent(DRIVES))
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-rA")
     outcomes = result.parseoutcomes()
+    # a: once again; b: twice (it passes on its third attempt); c: never; d: RERUNS times
+    assert RERUNS >= 2
     assert {k: outcomes.get(k) for k in ("passed", "failed", "rerun")} == {
         "passed": 3,
         "failed": 2,
-        "rerun": 5,
+        "rerun": 3 + RERUNS,
     }, result.stdout.str()
-    assert [(pytester.path / n).read_text() for n in "abcd"] == ["2", "3", "1", "3"]
+    expected = ["2", "3", "1", str(1 + RERUNS)]
+    assert [(pytester.path / n).read_text() for n in "abcd"] == expected
     kept = sorted(p.name for p in artifacts.iterdir())
     assert kept[:3] == [
         "test_a_real_failure",
