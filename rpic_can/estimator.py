@@ -170,6 +170,7 @@ class VehicleEstimator:
         self._started = False
         self._outliers = 0
         self.diverged = False
+        self._estimate: VehicleEstimate | None = None
 
     @property
     def started(self) -> bool:
@@ -177,10 +178,13 @@ class VehicleEstimator:
         return self._started
 
     def estimate(self) -> VehicleEstimate:
-        """The current belief (speed NaN before the first measurement)."""
+        """The current belief (speed NaN before the first measurement); the same object
+        until the next :meth:`step` or :meth:`reset` (a control period asks four times)."""
+        if self._estimate is not None:
+            return self._estimate
         x, p = self._x, self._p
         g, pgg = x[1], p[1][1]
-        return VehicleEstimate(
+        self._estimate = VehicleEstimate(
             speed_mps=float(x[0]),
             gain=g,
             load_mps2=float(x[2]),
@@ -190,6 +194,7 @@ class VehicleEstimator:
             converged=self._started and math.sqrt(pgg) < self.settings.converged_rel_std * g,
             load_rate_mps3=float(x[3]),
         )
+        return self._estimate
 
     # ------------------------------------------------------------------ one tick
     def step(self, speed_mps: float, speed_var: float, applied_nm: float) -> bool:
@@ -206,6 +211,7 @@ class VehicleEstimator:
             ``divergence_ticks`` outliers in a row); it has then restarted itself and
             :attr:`diverged` is set until the next :meth:`reset`.
         """
+        self._estimate = None
         if not math.isfinite(applied_nm):
             self.reset(keep_gain=self._started)
             return True

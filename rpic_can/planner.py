@@ -75,12 +75,14 @@ def solve_box_qp(
     not rise). Stops when ``x`` no longer moves; ``converged`` then reports the KKT conditions.
     ``inverse``: ``h⁻¹``, when the caller has it (the unconstrained minimiser is then a product).
     """
-    if np.any(lo > hi):
+    # count_nonzero: a reduction without numpy's wrappers (a plan runs this at 10 Hz).
+    size = f.size
+    if np.count_nonzero(lo > hi):
         raise ValueError("lo, hi: every lower bound must be <= its upper bound")
-    scale = max(float(np.abs(np.diag(h)).max()), 1e-300)
     x = -(inverse @ f) if inverse is not None else _solve_spd(h, -f)
-    if x is not None and bool(np.all(x >= lo)) and bool(np.all(x <= hi)):
+    if x is not None and np.count_nonzero(x >= lo) == size and np.count_nonzero(x <= hi) == size:
         return BoxQpResult(x, 1, True, h @ x + f)
+    scale = max(float(np.abs(h.diagonal()).max()), 1e-300)
     start = x if x0 is None or x is None else x0
     x = np.clip(start if start is not None else np.zeros_like(f), lo, hi)
     tol = 1e-10 * max(1.0, float(np.abs(f).max()) / scale)
@@ -97,19 +99,30 @@ def solve_box_qp(
             return BoxQpResult(x, iteration, True, grad)
         target = x.copy()
         rhs = -f[free]
+        # The free rows, then columns: compress is np.ix_'s result (C-ordered) at a third of
+        # its cost.
+        rows = h.compress(free, axis=0)
         if fixed.any():
-            rhs -= h[np.ix_(free, fixed)] @ x[fixed]
-        solved = _solve_spd(h[np.ix_(free, free)], rhs)
+            rhs -= rows.compress(fixed, axis=1) @ x[fixed]
+        solved = _solve_spd(rows.compress(free, axis=1), rhs)
         if solved is None:
             break
         target[free] = solved
-        inside = bool(np.all(solved >= lo[free])) and bool(np.all(solved <= hi[free]))
+        n_free = solved.size
+        inside = (
+            np.count_nonzero(solved >= lo[free]) == n_free
+            and np.count_nonzero(solved <= hi[free]) == n_free
+        )
         if inside:
             # The Newton point of this active set is feasible: it is the optimum if the fixed
             # variables still push outward there (KKT); then no confirming iteration is needed.
             grad = h @ target + f
             at_lo, at_hi = fixed & (x <= lo), fixed & (x >= hi)
-            if bool(np.all(grad[at_lo] >= 0.0)) and bool(np.all(grad[at_hi] <= 0.0)):
+            pushed_lo, pushed_hi = grad[at_lo], grad[at_hi]
+            if (
+                np.count_nonzero(pushed_lo >= 0.0) == pushed_lo.size
+                and np.count_nonzero(pushed_hi <= 0.0) == pushed_hi.size
+            ):
                 return BoxQpResult(target, iteration, True, grad)
         step = target - x
         t = 1.0
@@ -183,6 +196,7 @@ class _UnitModel:
     steps: FloatArray  # 1..N
     h: FloatArray  # a_xᵀ a_x + w DᵀD
     inverse: FloatArray  # h⁻¹ (20×20: a product costs less than a triangular solve's overhead)
+    mid_ticks: FloatArray  # 0.5, 1.5, …, N·P − 0.5: the middle of each tick, in ticks
 
 
 @lru_cache(maxsize=64)
@@ -209,6 +223,7 @@ def _unit_model(gamma: float, delay: int, periods: int, p: int, dt: float, w: fl
         steps=np.arange(1.0, periods + 1),
         h=h,
         inverse=np.asarray(np.linalg.inv(h), dtype=np.float64),
+        mid_ticks=np.arange(ticks, dtype=np.float64) + 0.5,
     )
 
 
@@ -255,7 +270,7 @@ def plan_torque(
     if n < 1 or s.ndim != 1:
         raise ValueError(f"desired_mps: need a 1-D trajectory of >= 1 values, got shape {s.shape}")
     values = (speed_mps, gain, load_mps2, applied_nm, last_request_nm, lag_gain_per_tick)
-    if not all(math.isfinite(v) for v in values) or not np.isfinite(s).all():
+    if not all(map(math.isfinite, values)) or np.count_nonzero(np.isfinite(s)) != n:
         raise ValueError(
             "speed_mps, gain, load_mps2, applied_nm, last_request_nm, lag_gain_per_tick, "
             f"desired_mps: must be finite, got {values} and {s}"
@@ -290,7 +305,7 @@ def plan_torque(
     torque_free = np.empty(ticks + 1)
     torque_free[: head + 1] = _lag_response(applied_nm, flight[:head], gamma)
     torque_free[head + 1 :] = r_prev + (torque_free[head] - r_prev) * model.decay[: ticks - head]
-    load = load_mps2 + load_rate_mps3 * dt * (np.arange(ticks) + 0.5)
+    load = load_mps2 + load_rate_mps3 * dt * model.mid_ticks
     speed_free = speed_mps + dt * np.cumsum(
         gain * 0.5 * (torque_free[:-1] + torque_free[1:]) - load
     )
@@ -314,7 +329,10 @@ def plan_torque(
         saturated = -1
     # Feasible for the gate step by step (the box only bounds the reachable range).
     step_max = rate_limit_nm_per_s * p * dt
-    largest = max(abs(float(requests[0]) - r_prev), float(np.abs(np.diff(requests)).max(initial=0)))
+    largest = max(
+        abs(float(requests[0]) - r_prev),
+        float(np.abs(requests[1:] - requests[:-1]).max(initial=0)),
+    )
     if largest > step_max * (1.0 + 1e-12):
         previous = r_prev
         for j in range(n):

@@ -108,6 +108,7 @@ class LagEstimator:
         self._sent: deque[float] = deque(maxlen=n)
         self._last_applied = math.nan
         self.samples = 0
+        self._best_cached: tuple[int, float] | None = None
 
     def observe(self, sent_nm: float, applied_nm: float) -> None:
         """One tick: the request sent on the previous tick (NaN if none was active) and the
@@ -139,6 +140,7 @@ class LagEstimator:
         self._sxy = [lam * s + xi * y + prior_xy for s, xi in zip(self._sxy, x, strict=True)]
         self._syy = [lam * s + yy + prior_yy for s in self._syy]
         self.samples += 1
+        self._best_cached = None
 
     def in_flight(self, count: int) -> list[float]:
         """The last ``count`` requests sent, oldest first (fewer if fewer are known)."""
@@ -161,8 +163,12 @@ class LagEstimator:
         return LagEstimate(gain_per_tick=gain, dead_ticks=best, tick_s=self.tick_s)
 
     def _best(self) -> tuple[int, float]:
-        """The dead time with the smallest residual (the first of equals) and its raw ``γ``."""
+        """The dead time with the smallest residual (the first of equals) and its raw ``γ``
+        (kept until the sums change: a control period asks three times)."""
+        if self._best_cached is not None:
+            return self._best_cached
         gains = [sxy / sxx for sxy, sxx in zip(self._sxy, self._sxx, strict=True)]
         residual = [syy - sxy * g for syy, sxy, g in zip(self._syy, self._sxy, gains, strict=True)]
         best = residual.index(min(residual))
-        return best, gains[best]
+        self._best_cached = (best, gains[best])
+        return self._best_cached

@@ -89,6 +89,8 @@ def _step(
     speed: float, accel: float, target: float, dt: float, limits: ReferenceLimits
 ) -> tuple[float, float]:
     gap = target - speed
+    if gap == 0.0:  # arrived: nothing moves (the common case at cruise, 20 times a plan)
+        return target, 0.0
     jerk = limits.jerk_at(speed)
     jerk_dv = jerk * dt
     # The acceleration wanted now: toward the target, bounded so it can still ramp to zero at
@@ -98,7 +100,7 @@ def _step(
     accel = min(max(wanted, accel - jerk_dv), accel + jerk_dv)
     new_speed = speed + accel * dt
     # Never pass the target: arriving ends the manoeuvre (with at most one jerk step left).
-    if (gap > 0.0 and new_speed >= target) or (gap < 0.0 and new_speed <= target) or gap == 0.0:
+    if (gap > 0.0 and new_speed >= target) or (gap < 0.0 and new_speed <= target):
         return target, 0.0
     return new_speed, accel
 

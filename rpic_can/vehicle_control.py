@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 import numpy.typing as npt
@@ -134,17 +135,20 @@ def desired_speeds(
     if not (math.isfinite(delay_periods) and delay_periods >= 0.0):
         raise ValueError(f"delay_periods: must be finite and >= 0, got {delay_periods}")
     ref = np.asarray(reference_mps, dtype=np.float64)
-    powers = alpha ** np.maximum(np.arange(ref.size, dtype=np.float64) - delay_periods, 0.0)
+    size = ref.size
+    powers = alpha ** np.maximum(_indices(size) - delay_periods, 0.0)
     raw = ref + powers * (speed_mps - ref[0])
     # The plan keeps ENVELOPE_MARGIN_MPS2 inside the envelope: the car tracks the plan with a
     # small overshoot of its acceleration (0.05–0.1 m/s² in the HIL VM), which must stay inside.
     # (Never more than half the limit itself, for a configured envelope below the margin.)
     up = max(accel_max_mps2 - ENVELOPE_MARGIN_MPS2, 0.5 * accel_max_mps2) * period_s
     down = max(decel_max_mps2 - ENVELOPE_MARGIN_MPS2, 0.5 * decel_max_mps2) * period_s
-    raw_steps = np.diff(raw)  # raw[0] is the speed itself
-    ref_steps = np.diff(ref)
-    if bool(np.all(raw_steps <= np.maximum(up, ref_steps))) and bool(
-        np.all(raw_steps >= np.minimum(-down, ref_steps))
+    raw_steps = raw[1:] - raw[:-1]  # raw[0] is the speed itself
+    ref_steps = ref[1:] - ref[:-1]
+    # Every step within both bounds (count_nonzero: a reduction without numpy's wrappers).
+    if (
+        np.count_nonzero(raw_steps <= np.maximum(up, ref_steps)) == size - 1
+        and np.count_nonzero(raw_steps >= np.minimum(-down, ref_steps)) == size - 1
     ):
         unclipped: npt.NDArray[np.float64] = raw[1:].copy()
         return unclipped  # nothing to clip (the common case)
@@ -157,6 +161,14 @@ def desired_speeds(
         step = float(steps[m - 1])
         previous = min(max(float(raw[m]), previous - max(down, -step)), previous + max(up, step))
         out[m - 1] = previous
+    return out
+
+
+@lru_cache(maxsize=8)
+def _indices(size: int) -> npt.NDArray[np.float64]:
+    """``0, 1, …, size − 1`` as floats (read-only: shared between calls)."""
+    out = np.arange(size, dtype=np.float64)
+    out.setflags(write=False)
     return out
 
 
