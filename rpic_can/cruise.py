@@ -605,11 +605,12 @@ class CruiseControl:
             policy=self.config.fusion.policy,
             significance=self.config.fusion.significance,
         )
-        trusted = self._expand(tuple(bool(t) for t in fused.mask), speeds)
+        mask: list[bool] = fused.mask.tolist()  # Python bools: cheaper to walk than numpy's
+        trusted = self._expand(tuple(mask), speeds)
         # The estimate is Σ c²·speed / Σ c² over the trusted sensors: without the carries and
         # at the tick minus the weights' mean age, it is what the sensors measured, and when.
         weight = weighted_carry = weighted_lag = 0.0
-        for ci, carry, lag_s, t in zip(c, carried, lags, fused.mask, strict=True):
+        for ci, carry, lag_s, t in zip(c, carried, lags, mask, strict=True):
             if t:
                 ci2 = ci * ci
                 weight += ci2
