@@ -36,7 +36,7 @@ class CommandLimits:
     rate_limit_nm_per_s: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Capability:
     """What the car can deliver now within the gate's limits (from the identified model).
 
@@ -55,7 +55,7 @@ class Capability:
     delay_s: float = 0.0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class PeriodInput:
     """The end of one control period.
 
@@ -83,7 +83,7 @@ class PeriodInput:
     decel_max_mps2: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Plan:
     """A controller's answer for the coming period.
 

@@ -77,7 +77,7 @@ def alpha_bound(alpha_star: float, eta: float, sigma: float, information: float)
     return math.sqrt((margin / eta) / (1.0 / (eta * information) + 1.0))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class AlphaDesign:
     """The α a controller should use this step and why.
 

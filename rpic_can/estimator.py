@@ -106,7 +106,7 @@ class EstimatorSettings:
         return 1.0 / (self.mass_min_kg * self.wheel_radius_min_m)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class VehicleEstimate:
     """The filter's belief now.
 

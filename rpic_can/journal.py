@@ -104,7 +104,7 @@ class JournalError(ValueError):
 
 
 # ---------------------------------------------------------------------------------- records
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class SentFrame:
     """A frame the service handed to the bus.
 
@@ -121,7 +121,7 @@ class SentFrame:
     sent: bool
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ForcedFault:
     """A fault latched from outside the decision logic, ``before`` or ``after`` the tick."""
 
@@ -129,7 +129,7 @@ class ForcedFault:
     fault: FaultCode
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class TickEntry:
     """One tick of the service loop: its input, its send results and, to check against, its
     output (:func:`rpic_can.loop.journal_entry` makes one from the loop's input and output).

@@ -93,7 +93,7 @@ def skipped_deadlines(late_s: float, tick_s: float) -> int:
     return int(late_s // tick_s) if late_s >= tick_s else 0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class TickInput:
     """What one tick takes in from outside (with the send results, what the journal stores).
 
@@ -118,7 +118,7 @@ class TickInput:
     dropped: tuple[DroppedFrame, ...] = ()
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class LoopEvent:
     """Something the log and telemetry should say: a state change, a forced fault, a send that
     failed or works again, a change of what the controller does."""
@@ -127,7 +127,7 @@ class LoopEvent:
     text: str
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class TickOutput:
     """What one tick did.
 

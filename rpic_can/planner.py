@@ -41,7 +41,7 @@ FloatArray = npt.NDArray[np.float64]
 __all__ = ["BoxQpResult", "TorquePlan", "plan_torque", "solve_box_qp"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class BoxQpResult:
     """``argmin ½ xᵀHx + fᵀx`` over ``lo ≤ x ≤ hi``.
 
@@ -152,7 +152,7 @@ def _solve_spd(a: FloatArray, b: FloatArray) -> FloatArray | None:
     return result
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class TorquePlan:
     """A planned request.
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 __all__ = ["LagEstimate", "LagEstimator"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class LagEstimate:
     """The identified powertrain response.
 

@@ -113,7 +113,7 @@ _FAULT_OF_REASON: dict[TransitionReason, FaultCode] = {
 _REASON_OF_FAULT = {code: reason for reason, code in _FAULT_OF_REASON.items()}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class TorqueCommand:
     """The torque request to send: ``active`` bit and ``torque_nm`` (N·m)."""
 
@@ -125,7 +125,7 @@ INACTIVE = TorqueCommand(active=False, torque_nm=0.0)
 """The exact inactive request: active bit clear, zero torque."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Transition:
     """One state change: at ``time_s`` (s) from ``from_state`` to ``to_state`` for ``reason``."""
 
@@ -135,7 +135,7 @@ class Transition:
     reason: TransitionReason
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class GateOutput:
     """Result of one tick.
 

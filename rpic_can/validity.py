@@ -117,7 +117,7 @@ class ValidityConfig(Section):
     min_gnss_fix: int = Field(1, ge=1, le=5)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class CruiseCommand:
     """The driver's cruise command (CRUISE_COMMAND frame).
 
@@ -135,14 +135,14 @@ class CruiseCommand:
     accel_pressed: bool = False
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class PowertrainStatus:
     """The powertrain's report (POWERTRAIN_STATUS frame): ``applied_torque_nm`` in N·m."""
 
     applied_torque_nm: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Latest(Generic[T]):
     """The latest accepted value of a message and whether it is usable now.
 
@@ -160,7 +160,7 @@ class Latest(Generic[T]):
     age_s: float | None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class SpeedReading:
     """One speed sensor's latest measurement.
 
@@ -182,7 +182,7 @@ class SpeedReading:
     fix_quality: int | None = None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class MessageStatus:
     """Validity of one message at the evaluation time.
 
@@ -215,7 +215,7 @@ class ReceiveCounters:
     per_message: Mapping[str, Mapping[str, int]]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ReceiveSnapshot:
     """Everything the control loop needs from the bus at one instant.
 
