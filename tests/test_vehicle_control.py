@@ -110,6 +110,37 @@ def test_lag_estimator_finds_time_constant_and_dead_time() -> None:
         assert estimate.dead_ticks == round(dead_s / TICK_S), (lag_s, dead_s)
 
 
+def test_kept_estimates_follow_every_step_observation_and_reset() -> None:
+    """The filter's estimate and the lag's best dead time are kept between changes (a control
+    period asks several times); each step, observation and reset must give the fresh one, equal
+    to what a filter that never kept one reports."""
+    estimator, fresh = (VehicleEstimator(EstimatorSettings(), TICK_S) for _ in range(2))
+    lag, lag_fresh = (LagEstimator(TICK_S, max_dead_ticks=5) for _ in range(2))
+    rng = np.random.default_rng(11)
+    applied = sent = 0.0
+    for k in range(400):
+        speed = 15.0 + 0.01 * k + rng.normal(0.0, 0.02)
+        applied += 0.2 * (sent - applied)
+        sent = 300.0 + 100.0 * ((k // 40) % 2)
+        estimator.estimate()  # kept here ...
+        lag.estimate()
+        estimator.step(speed, 0.05**2, applied)  # ... and replaced here
+        fresh.step(speed, 0.05**2, applied)
+        lag.observe(sent, applied)
+        lag_fresh.observe(sent, applied)
+        if k == 200:
+            estimator.reset(keep_gain=True)
+            fresh.reset(keep_gain=True)
+            lag.reset()
+            lag_fresh.reset()
+        fresh._estimate = None  # the reference never keeps one
+        lag_fresh._best_cached = None
+        assert estimator.estimate() == fresh.estimate(), k
+        assert lag.estimate() == lag_fresh.estimate(), k
+        assert lag.confidence() == lag_fresh.confidence(), k
+    assert estimator.estimate().speed_mps == pytest.approx(19.0, abs=0.1)
+
+
 def test_torque_the_request_did_not_ask_for_is_not_learnt() -> None:
     """The driver's accelerator adds ~100 N·m a tick for four ticks before the cruise frame
     saying so arrives, while the request moves 10 N·m a tick: no lag with γ in (0, 1] does
