@@ -167,15 +167,6 @@ def _candidate_subsets(n: int, m: int) -> BoolArray:
     return matrix
 
 
-@lru_cache(maxsize=1024)
-def _mask_row(n: int, m: int, row: int) -> BoolArray:
-    """Row ``row`` of :func:`_candidate_subsets` as a read-only array of its own (shared by
-    every result that trusts that subset)."""
-    mask: BoolArray = _candidate_subsets(n, m)[row].copy()
-    mask.setflags(write=False)
-    return mask
-
-
 @lru_cache(maxsize=128)
 def _subset_tables(n: int, m: int) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Float subset matrix, degrees of freedom per row, and the score denominators."""
@@ -398,7 +389,7 @@ def fuse(
         best, stat_best, score_best, sum_cy_best, information, dof_best = _best_matrix(
             np.array(y_list), np.array(c_list), m, policy, float(significance)
         )
-    mask = _mask_row(n, m, best)
+    mask = _candidate_subsets(n, m)[best]  # a view of the cached matrix: read-only too
     return FusionResult(
         estimate=sum_cy_best / information,
         variance=1.0 / information,

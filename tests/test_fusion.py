@@ -88,6 +88,20 @@ def test_gross_corruption_on_m_sensors_is_excluded() -> None:
         assert abs(result.estimate - x) < 6.0 * np.sqrt(result.variance)
 
 
+def test_a_results_mask_cannot_be_changed_and_leaves_the_next_result_alone() -> None:
+    """The mask is a read-only view of the cached candidate table: writing to it is refused,
+    so one result can never change another's (or the table every later fusion reads)."""
+    y, c = np.array([10.0, 10.1, 9.9, 50.0, 10.0]), np.ones(5)
+    first = fuse(y, c, max_corrupted=2)
+    with pytest.raises(ValueError, match="read-only"):
+        first.mask[0] = not first.mask[0]
+    with pytest.raises(ValueError):
+        first.mask.setflags(write=True)
+    again = fuse(y, c, max_corrupted=2)
+    assert again.mask.tolist() == first.mask.tolist()
+    assert not first.mask[3]  # the 50 m/s liar
+
+
 def test_invariant_to_sensor_order() -> None:
     rng = np.random.default_rng(3)
     for _ in range(300):

@@ -69,7 +69,9 @@ def test_the_car_and_the_attacker_start_without_the_service_and_scipy(command: s
     unwanted = {"rpic_can.service", "rpic_can.cruise", "rpic_can.control", "scipy"}
     assert f"sim.cmd_{command}" in loaded
     assert not unwanted & loaded, sorted(unwanted & loaded)
-    others = {f"sim.cmd_{c}" for c in ("run", "monte_carlo", "vehicle", "attack")}
+    from sim.cli import COMMAND_MODULES
+
+    others = set(COMMAND_MODULES.values())
     assert loaded & others == {f"sim.cmd_{command}"}
 
 
