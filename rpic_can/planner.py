@@ -16,9 +16,10 @@ exactly when ``|R_j − R_{j−1}| ≤ ρ P Δt``. The prediction is linear in `
 
 The smoothness term is weighted in acceleration units (``g ΔR`` is the change of acceleration a
 request step makes), so one weight ``w`` (s²) suits every car. The problem is bounded least
-squares; it is solved by a projected-Newton active-set method on its normal equations (the
-reachable torque range after ``j+1`` rate-limited steps is a box, intersected with the torque
-limits), checked in the tests against ``scipy.optimize.lsq_linear``. A final forward pass clips
+squares; it is solved on its normal equations by a primal-dual active-set method, with a
+projected-Newton method behind it should that not settle (the reachable torque range after
+``j+1`` rate-limited steps is a box, intersected with the torque limits), checked in the tests
+against ``scipy.optimize.lsq_linear``. A final forward pass clips
 every step to the rate limit, so the returned plan is always feasible for the gate, and its
 first step — the one applied — is exactly the constrained optimum's.
 
@@ -38,7 +39,7 @@ from scipy.linalg import lapack
 
 FloatArray = npt.NDArray[np.float64]
 
-__all__ = ["BoxQpResult", "TorquePlan", "plan_torque", "solve_box_qp"]
+__all__ = ["ACTIVE_SET_ROUNDS", "BoxQpResult", "TorquePlan", "plan_torque", "solve_box_qp"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,12 +68,18 @@ def solve_box_qp(
     max_iter: int = 30,
     inverse: FloatArray | None = None,
 ) -> BoxQpResult:
-    """Box-constrained convex QP by projected Newton with an active set (``h`` positive definite).
+    """Box-constrained convex QP by active sets (``h`` positive definite).
 
-    The unconstrained minimiser is tried first (most plans touch no bound). Otherwise each
-    iteration fixes the variables that sit on a bound with the gradient pushing outward, solves
-    the Newton system on the rest, and takes the projected step (halved until the objective does
-    not rise). Stops when ``x`` no longer moves; ``converged`` then reports the KKT conditions.
+    The unconstrained minimiser is tried first (most plans touch no bound). Otherwise a
+    primal-dual active-set method (:func:`_primal_dual_active_set`) starts from the bounds it
+    violates; it ends in one to three Newton solves on the plans measured. If it does not settle
+    within :data:`ACTIVE_SET_ROUNDS`, the projected Newton method takes over from ``x0`` (or
+    the clipped unconstrained minimiser): each iteration fixes the variables that sit on a bound
+    with the gradient pushing outward, solves the Newton system on the rest, and takes the
+    projected step (halved until the objective does not rise). It stops when ``x`` no longer
+    moves; ``converged`` then reports the KKT conditions. Both end on the same computation, the
+    Newton system of the optimal active set, so they return the same bits when they find the
+    same set (as on every plan of the fleet drives measured).
     ``inverse``: ``h⁻¹``, when the caller has it (the unconstrained minimiser is then a product).
     """
     # count_nonzero: a reduction without numpy's wrappers (a plan runs this at 10 Hz).
@@ -82,6 +89,10 @@ def solve_box_qp(
     x = -(inverse @ f) if inverse is not None else _solve_spd(h, -f)
     if x is not None and np.count_nonzero(x >= lo) == size and np.count_nonzero(x <= hi) == size:
         return BoxQpResult(x, 1, True, h @ x + f)
+    if x is not None:
+        found = _primal_dual_active_set(h, f, lo, hi, x)
+        if found is not None:
+            return found
     scale = max(float(np.abs(h.diagonal()).max()), 1e-300)
     start = x if x0 is None or x is None else x0
     x = np.clip(start if start is not None else np.zeros_like(f), lo, hi)
@@ -143,6 +154,55 @@ def solve_box_qp(
     return BoxQpResult(x, max_iter, False, grad)
 
 
+ACTIVE_SET_ROUNDS = 12
+"""Newton solves the primal-dual active-set method may take before the projected Newton method
+takes over (it can cycle when ``h`` is not an M-matrix; on the fleet drives it took at most 8)."""
+
+
+def _primal_dual_active_set(
+    h: FloatArray, f: FloatArray, lo: FloatArray, hi: FloatArray, unconstrained: FloatArray
+) -> BoxQpResult | None:
+    """The box QP by the primal-dual active-set method (Hintermüller, Ito and Kunisch 2003),
+    or None when it does not settle within :data:`ACTIVE_SET_ROUNDS` or a Newton system is not
+    positive definite.
+
+    It starts with the bounds the unconstrained minimiser violates. Each round holds the
+    variables of the active set at their bounds and solves the Newton system on the rest (no
+    line search); it stops when that point is feasible and every held variable's gradient
+    pushes outward (the KKT conditions, checked as the projected Newton method checks them).
+    Otherwise a free variable beyond a bound joins the set at that bound and a held one whose
+    gradient pulls it inward leaves it.
+    """
+    size = f.size
+    at_lo = unconstrained < lo
+    at_hi = unconstrained > hi
+    for rounds in range(2, ACTIVE_SET_ROUNDS + 2):  # round 1 was the unconstrained minimiser
+        fixed = at_lo | at_hi
+        free = ~fixed
+        point = np.where(at_lo, lo, hi)  # the free entries are overwritten
+        if np.count_nonzero(free):
+            rows = h.compress(free, axis=0)
+            rhs = -f[free]
+            rhs -= rows.compress(fixed, axis=1) @ point[fixed]
+            solved = _solve_spd(rows.compress(free, axis=1), rhs)
+            if solved is None:
+                return None
+            point[free] = solved
+        grad = h @ point + f
+        # The projected Newton method's test, so a NaN never passes for converged.
+        pushed_lo, pushed_hi = grad[at_lo], grad[at_hi]
+        if (
+            np.count_nonzero(point >= lo) == size
+            and np.count_nonzero(point <= hi) == size
+            and np.count_nonzero(pushed_lo >= 0.0) == pushed_lo.size
+            and np.count_nonzero(pushed_hi <= 0.0) == pushed_hi.size
+        ):
+            return BoxQpResult(point, rounds, True, grad)
+        at_lo = (at_lo & (grad >= 0.0)) | (free & (point < lo))
+        at_hi = (at_hi & (grad <= 0.0)) | (free & (point > hi))
+    return None
+
+
 def _solve_spd(a: FloatArray, b: FloatArray) -> FloatArray | None:
     """``a⁻¹ b`` for a symmetric positive definite ``a`` (LAPACK's posv), None if it is not."""
     _, solution, info = lapack.dposv(a, b)
@@ -177,12 +237,13 @@ def _lag_response(
     """The powertrain's torque ``T(0..n)`` (N·m) from ``T(0) = start_nm`` under the commands
     reaching it, ``T(t+1) = T(t) + γ (c(t) − T(t))``. A loop: it runs over the dead time (a few
     ticks) on every plan, and over the whole horizon only for the cached unit model."""
-    out = np.empty(len(commands_nm) + 1)
-    torque = out[0] = float(start_nm)
-    for t, command in enumerate(commands_nm, start=1):
+    commands = commands_nm.tolist() if isinstance(commands_nm, np.ndarray) else commands_nm
+    torque = float(start_nm)
+    out = [torque]
+    for command in commands:  # Python floats: a third of the cost of numpy's elements
         torque += gamma * (float(command) - torque)
-        out[t] = torque
-    return out
+        out.append(torque)
+    return np.array(out)
 
 
 @dataclass(frozen=True, eq=False)

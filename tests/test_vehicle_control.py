@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
+from rpic_can import planner
 from rpic_can.config import ServiceConfig
 from rpic_can.control import ControlStatus
 from rpic_can.cruise_controller import Capability, CommandLimits, PeriodInput, Plan
@@ -167,7 +168,15 @@ def test_torque_the_request_did_not_ask_for_is_not_learnt() -> None:
     assert after.dead_ticks == before.dead_ticks
 
 
-def test_box_qp_matches_scipy_bounded_least_squares() -> None:
+@pytest.mark.parametrize("method", ["primal-dual active set", "projected Newton"])
+def test_box_qp_matches_scipy_bounded_least_squares(
+    method: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Both of the solver's methods find the bounded least-squares optimum: the primal-dual
+    active set it starts with, and the projected Newton method that takes over when that does
+    not settle (forced here by allowing it no rounds)."""
+    if method == "projected Newton":
+        monkeypatch.setattr(planner, "ACTIVE_SET_ROUNDS", 0)
     rng = np.random.default_rng(11)
     for trial in range(200):
         n = int(rng.integers(2, 25))
@@ -181,6 +190,31 @@ def test_box_qp_matches_scipy_bounded_least_squares() -> None:
         assert ours.converged, trial
         assert np.all(ours.x >= lo) and np.all(ours.x <= hi)
         assert cost <= float(np.sum((a @ ref.x - b) ** 2)) * (1 + 1e-9) + 1e-12, trial
+
+
+def test_box_qp_methods_return_the_same_bits(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The primal-dual active-set method ends on the projected Newton method's last
+    computation (the Newton system of the optimal active set), so on every random problem here
+    it returns the same bits (its gain is the line search it does without: its cost is a
+    benchmark's, bench_core's plan figures)."""
+    rng = np.random.default_rng(5)
+    constrained = 0
+    for trial in range(300):
+        n = int(rng.integers(2, 25))
+        a = rng.normal(size=(n + 5, n)) + np.tril(np.ones((n + 5, n)))
+        b = rng.normal(scale=3.0, size=n + 5)
+        lo, hi = -rng.uniform(0.05, 1.0, n), rng.uniform(0.05, 1.0, n)
+        h, f = a.T @ a, -(a.T @ b)
+        inverse = np.linalg.inv(h)  # as the planner passes it
+        primal_dual = solve_box_qp(h, f, lo, hi, inverse=inverse)
+        with monkeypatch.context() as patch:
+            patch.setattr(planner, "ACTIVE_SET_ROUNDS", 0)
+            newton = solve_box_qp(h, f, lo, hi, inverse=inverse)
+        assert np.array_equal(primal_dual.x, newton.x), trial
+        assert np.array_equal(primal_dual.gradient, newton.gradient), trial
+        assert primal_dual.converged and newton.converged, trial
+        constrained += newton.iterations > 1
+    assert constrained > 250  # the bounds were active: both methods were exercised
 
 
 def _plan(**overrides: float) -> np.ndarray:
