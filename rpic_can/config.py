@@ -11,6 +11,7 @@ and in m/s (DESIGN.md §2b).
 
 from __future__ import annotations
 
+import os
 import tomllib
 from functools import lru_cache
 from pathlib import Path
@@ -27,7 +28,7 @@ from pydantic import (
 from rpic_can.codec import Codec
 from rpic_can.fusion import max_corrupted as fusion_max_corrupted
 from rpic_can.secoc import SecurityConfig
-from rpic_can.section import Section
+from rpic_can.section import Section, names_a_file
 from rpic_can.sensor_compensation import CompensationConfig
 from rpic_can.telemetry_config import TelemetryConfig
 from rpic_can.validity import SPEED_SENSORS, ValidityConfig
@@ -234,10 +235,21 @@ class ControllerConfig(Section):
     governor_gap_mps: float = Field(
         0.2, ge=0, le=5, description="a saturated controller this far behind holds the reference"
     )
-    mass_min_kg: float = Field(800.0, gt=0, description="vehicle form: lightest car believed, kg")
-    mass_max_kg: float = Field(4000.0, gt=0, description="vehicle form: heaviest car believed, kg")
-    wheel_radius_min_m: float = Field(0.25, gt=0, description="vehicle form: smallest wheel, m")
-    wheel_radius_max_m: float = Field(0.40, gt=0, description="vehicle form: largest wheel, m")
+    # The bounds of the bounds: a road vehicle (a 100 kg quadricycle to a 100 t road train, a
+    # 0.1 m to a 1.5 m wheel). Outside them a value is a slip of units (tonnes for kg, say), and
+    # the gain's range they imply would overflow the filter's arithmetic.
+    mass_min_kg: float = Field(
+        800.0, ge=100, le=100_000, description="vehicle form: lightest car believed, kg"
+    )
+    mass_max_kg: float = Field(
+        4000.0, ge=100, le=100_000, description="vehicle form: heaviest car believed, kg"
+    )
+    wheel_radius_min_m: float = Field(
+        0.25, ge=0.1, le=1.5, description="vehicle form: smallest wheel, m"
+    )
+    wheel_radius_max_m: float = Field(
+        0.40, ge=0.1, le=1.5, description="vehicle form: largest wheel, m"
+    )
     window: int = Field(20, ge=4, le=500, description="estimates in the identification window")
     horizon: int = Field(10, ge=1, le=200, description="control periods designed ahead")
     identification: Literal["inverse", "forward"] = "forward"
@@ -362,14 +374,7 @@ class JournalConfig(Section):
         0.5, gt=0, le=10, description="queued records are written at least this often (s)"
     )
 
-    @field_validator("path", mode="before")
-    @classmethod
-    def _a_file(cls, value: Any) -> Any:
-        if isinstance(value, str | Path) and (
-            str(value).strip() == "" or Path(value).name in ("", ".", "..")
-        ):
-            raise ValueError(f"must name a file, got {str(value)!r}")
-        return value
+    _a_file = field_validator("path", mode="before")(names_a_file)
 
 
 class ServiceConfig(Section):
@@ -410,6 +415,7 @@ class ServiceConfig(Section):
                 f"fusion.max_corrupted: {m} exceeds the {fusion_max_corrupted(enabled)} that "
                 f"{enabled} enabled sensors tolerate (a healthy majority is needed)"
             )
+        self._files_of_their_own()
         per_tick = self.safety.rate_limit_nm_per_s * self.loop.tick_s
         step = torque_signal_range()[2]
         if per_tick < step:
@@ -418,6 +424,27 @@ class ServiceConfig(Section):
                 f"than one {step:g} N·m step per {self.loop.tick_s:g} s tick"
             )
         return self
+
+    def _files_of_their_own(self) -> None:
+        """Every file setting names a file no other one names: two on one file would destroy
+        each other's content (the journal written over the calibration, the freshness state
+        over the key)."""
+        named: dict[str, str] = {}
+        for setting, path in (
+            ("journal.path", self.journal.path),
+            ("telemetry.save_path", self.telemetry.save_path),
+            ("compensation.state_path", self.compensation.state_path),
+            ("security.state_path", self.security.state_path),
+            ("security.key_file", self.security.key_file),
+        ):
+            if path is None:
+                continue
+            where = os.path.normpath(os.path.abspath(path))
+            if where in named:
+                raise ValueError(
+                    f"{named[where]} and {setting}: both name {where}; each needs a file of its own"
+                )
+            named[where] = setting
 
 
 def _format_errors(error: ValidationError) -> list[tuple[str, str]]:

@@ -69,9 +69,9 @@ from typing import Any, Final, Literal
 
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
-from rpic_can.section import Section
+from rpic_can.section import Section, names_a_file
 
 __all__ = [
     "CAN_FD_LENGTHS",
@@ -143,6 +143,8 @@ class SecurityConfig(Section):
     state_path: Path | None = Field(None, strict=False)
     """Where the last accepted freshness value of each sender is kept across restarts (the
     unit's StateDirectory); None: not kept (a restarted receiver waits for the syncs)."""
+
+    _files = field_validator("key_file", "state_path", mode="before")(names_a_file)
 
     @model_validator(mode="after")
     def _window_fits(self) -> SecurityConfig:

@@ -57,9 +57,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
-from rpic_can.section import Section
+from rpic_can.section import Section, names_a_file
 
 __all__ = [
     "WHEEL_POSITIONS",
@@ -125,6 +125,8 @@ class CompensationConfig(Section):
         "every state_save_s and at stop (the unit's StateDirectory); None: not kept",
     )
     state_save_s: float = Field(60.0, gt=0, description="how often the learnt state is saved, s")
+
+    _a_file = field_validator("state_path", mode="before")(names_a_file)
 
 
 def centre_speed_mps(

@@ -14,7 +14,7 @@ from urllib.parse import urlsplit
 
 from pydantic import Field, field_validator, model_validator
 
-from rpic_can.section import Section
+from rpic_can.section import Section, names_a_file
 
 __all__ = ["ENTITY_GROUPS", "TelemetryConfig", "check_connect_url", "host_port"]
 
@@ -121,6 +121,8 @@ class TelemetryConfig(Section):
     probe_period_s: float = Field(1.0, gt=0, description="viewer port probe period, s")
     probe_timeout_s: float = Field(0.2, gt=0, description="one probe's timeout, s")
     viewer_memory_limit: str = Field("25%", min_length=1, pattern=r"\S")
+
+    _a_file = field_validator("save_path", mode="before")(names_a_file)
 
     @field_validator("connect_url")
     @classmethod

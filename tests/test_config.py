@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from rpic_can.config import ConfigError, load_config, parse_config
+from rpic_can.service import preflight
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "service" / "rpic-can.toml"
@@ -85,6 +86,30 @@ def test_example_config_passes_and_matches_the_defaults() -> None:
             "(file)",
             "every speed sensor is disabled",
         ),
+        # a file setting names a file, of its own (two on one file destroyed each other)
+        ({"compensation": {"state_path": ""}}, "compensation.state_path", "must name a file"),
+        ({"security": {"state_path": "state/.."}}, "security.state_path", "must name a file"),
+        ({"security": {"key_file": ""}}, "security.key_file", "must name a file"),
+        ({"telemetry": {"save_path": ""}}, "telemetry.save_path", "must name a file"),
+        (
+            {
+                "journal": {"path": "/var/lib/x/a.json"},
+                "compensation": {"state_path": "/var/lib/x/a.json"},
+            },
+            "(file)",
+            "journal.path and compensation.state_path: both name /var/lib/x/a.json",
+        ),
+        (
+            {"security": {"key_file": "/etc/k/../k.key", "state_path": "/etc/k.key"}},
+            "(file)",
+            "security.state_path and security.key_file: both name /etc/k.key",
+        ),
+        # the car's believed range, in the units written (tonnes for kg overflowed the filter)
+        ({"controller": {"mass_min_kg": 1e-300}}, "controller.mass_min_kg", "greater than or"),
+        ({"controller": {"mass_max_kg": 4.0}}, "controller.mass_max_kg", "greater than or"),
+        ({"controller": {"mass_max_kg": 1e200}}, "controller.mass_max_kg", "less than or"),
+        ({"controller": {"wheel_radius_max_m": 1e200}}, "controller.wheel_radius_max_m", "less"),
+        ({"controller": {"wheel_radius_min_m": 1e-200}}, "controller.wheel_radius_min_m", "great"),
     ],
 )
 def test_bad_values_are_named(document: dict[str, object], path: str, reason: str) -> None:
@@ -152,3 +177,32 @@ def test_check_config_command(tmp_path: Path) -> None:
     )
     assert run.returncode == 2
     assert "sensors.FR.std_mps" in run.stderr
+
+
+@pytest.mark.parametrize(
+    "car",
+    [
+        {
+            "mass_min_kg": 100,
+            "mass_max_kg": 101,
+            "wheel_radius_min_m": 0.1,
+            "wheel_radius_max_m": 0.11,
+        },
+        {
+            "mass_min_kg": 99_000,
+            "mass_max_kg": 100_000,
+            "wheel_radius_min_m": 1.4,
+            "wheel_radius_max_m": 1.5,
+        },
+        {
+            "mass_min_kg": 100,
+            "mass_max_kg": 100_000,
+            "wheel_radius_min_m": 0.1,
+            "wheel_radius_max_m": 1.5,
+        },
+    ],
+)
+def test_the_car_range_at_its_bounds_starts(car: dict[str, float]) -> None:
+    """Each extreme the controller section accepts builds and runs the numeric path as
+    ``run`` does at start (its warm-up: before these bounds, 1e-300 kg overflowed there)."""
+    assert preflight(parse_config({"controller": car})) == []
