@@ -4,7 +4,9 @@ A small JSON document (:meth:`rpic_can.sensor_compensation.WheelCalibration.stat
 unit's ``StateDirectory``. Written atomically — to a temporary file beside it, flushed and
 synced, then renamed over the old one — so a power cut leaves the old or the new document,
 never half of one. A document that cannot be read or used is moved aside to ``PATH.bad``
-(kept for inspection, never overwritten by the next save) and the car starts uncalibrated.
+(kept for inspection, never overwritten by the next save) and the car starts uncalibrated; a
+directory at ``PATH`` is left where it is (the state is then not kept: every save fails, and
+says so).
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ def load_state(path: Path) -> dict[str, Any] | None:
     Raises:
         ValueError: naming the path: unreadable, not JSON, or not a JSON object.
     """
+    if path.is_dir():
+        raise ValueError(f"{path}: is a directory, not a state file (name a file in it)")
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -54,7 +58,10 @@ def save_state(path: Path, state: dict[str, Any]) -> None:
 
 
 def move_aside(path: Path) -> Path | None:
-    """Rename an unusable document to ``PATH.bad``; returns the new path (None if it failed)."""
+    """Rename an unusable document to ``PATH.bad``; returns the new path (None if it failed, or
+    if ``path`` is a directory: only a document is ever moved, never what holds others)."""
+    if path.is_dir():
+        return None
     bad = path.with_name(path.name + ".bad")
     try:
         os.replace(path, bad)

@@ -76,6 +76,7 @@ __all__ = [
     "current_environment",
     "encode_record",
     "file_sha256",
+    "journal_path_problem",
     "json_safe",
     "looks_like_journal",
     "read_journal",
@@ -338,7 +339,7 @@ class JournalWriter:
     """Writes a journal from the control loop without ever blocking or breaking it.
 
     Args:
-        path: the journal file. An existing file is moved to ``PATH.1`` first (so the run
+        path: the journal file. An existing journal is moved to ``PATH.1`` first (so the run
             before a restart is kept); when the file would grow past ``max_bytes`` it is moved
             to ``PATH.1`` (replacing the older one) and a new segment starts with its own header.
         header: the run's header (``segment`` 0); rotated files get a copy with the next
@@ -406,8 +407,9 @@ class JournalWriter:
     def open(self) -> bool:
         """Open the file and start the writer thread; on an I/O error log it and return False.
 
-        A ``path`` that names a directory (or whose ``PATH.1`` does) is such an error: the
-        journal is off and the directory is left where it is.
+        A ``path`` that names a directory or a file that is not a journal (or whose ``PATH.1``
+        does: :func:`journal_path_problem`) is such an error: the journal is off and nothing is
+        moved or removed.
         """
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -525,19 +527,39 @@ class JournalWriter:
             file.close()
 
 
+def journal_path_problem(path: Path) -> str | None:
+    """Why a journal would not start at ``path``, checked without touching anything, or None.
+
+    A journal only ever renames or replaces its own files: it refuses when ``path`` or
+    ``PATH.1`` is a directory, or a file with content that does not start like a journal (a
+    JSON object; see :func:`looks_like_journal`) — a path given by mistake must not cost the
+    file it names, nor the ``PATH.1`` beside it.
+    """
+    for candidate in (path, rotated_path(path)):
+        if candidate.is_dir():
+            return f"{candidate} is a directory, not a journal file"
+        if (
+            candidate.is_file()
+            and candidate.stat().st_size > 0
+            and not looks_like_journal(candidate)
+        ):
+            return (
+                f"{candidate} exists and is not a journal (it does not start with a JSON "
+                "object); it is left alone: name another file, or remove it"
+            )
+    return None
+
+
 def _move_aside(path: Path) -> None:
     """Move an existing journal file at ``path`` to ``PATH.1`` (replacing an older one).
 
     Raises:
-        IsADirectoryError: ``path`` or ``PATH.1`` is a directory (neither is moved nor removed:
-            a journal only ever renames its own files).
+        FileExistsError: :func:`journal_path_problem` refuses (nothing is moved or removed).
     """
+    problem = journal_path_problem(path)
+    if problem is not None:
+        raise FileExistsError(errno.EEXIST, problem, str(path))
     older = rotated_path(path)
-    for candidate in (path, older):
-        if candidate.is_dir():
-            raise IsADirectoryError(
-                errno.EISDIR, f"{candidate} is a directory, not a journal file", str(candidate)
-            )
     if path.exists():
         os.replace(path, older)
 

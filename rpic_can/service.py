@@ -43,7 +43,7 @@ from rpic_can.calibration_store import load_state, move_aside, save_state
 from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
 from rpic_can.cruise import CruiseControl, TickResult, request_signals
-from rpic_can.journal import DroppedFrame, FinalEntry, JournalWriter
+from rpic_can.journal import DroppedFrame, FinalEntry, JournalWriter, journal_path_problem
 from rpic_can.keys import KeyFileError, key_file_path, load_key_file
 from rpic_can.loop import (
     OWN_MESSAGES,
@@ -219,17 +219,18 @@ def make_secure_link(
                 state=state,
             )
         except ValueError as error:
+            fate = "leave it in place" if security.state_path.is_dir() else "move it aside"
             if not move_bad_state:
                 raise BadSecurityState(
-                    f"security.state_path: {error}; run would move it aside and wait for the "
+                    f"security.state_path: {error}; run would {fate} and wait for the "
                     "senders' syncs"
                 ) from None
             aside = move_aside(security.state_path)
             log.warning(
-                "security: the freshness state is not usable (%s); moved to %s, waiting for "
-                "the senders' syncs",
+                "security: the freshness state is not usable (%s); %s, waiting for the "
+                "senders' syncs",
                 error,
-                aside,
+                f"moved to {aside}" if aside is not None else "left in place",
             )
     return SecureLink(security, codec, slots, receives=input_messages(codec), sends=OWN_MESSAGES)
 
@@ -355,9 +356,17 @@ def preflight(config: ServiceConfig) -> list[str]:
         for sink, why in sink_problems(config.telemetry).items()
     ]
     if config.journal.path is not None:
-        why = file_path_problem(config.journal.path)
+        why = journal_path_problem(config.journal.path) or file_path_problem(config.journal.path)
         if why is not None:
             warnings.append(f"journal: {why}; run goes on without it")
+    for setting, state_path in (
+        ("compensation.state_path", config.compensation.state_path),
+        ("security.state_path", config.security.state_path),
+    ):
+        if state_path is not None:
+            why = file_path_problem(state_path)
+            if why is not None:
+                warnings.append(f"{setting}: {why}; run goes on without keeping that state")
     if state_warning is not None:
         warnings.append(state_warning)
     return warnings
@@ -807,9 +816,8 @@ class CruiseService:
         except ValueError as error:
             bad = move_aside(path)
             log.warning(
-                "wheel calibration: %s: %s; %s, learning from scratch",
-                path,
-                error,
+                "wheel calibration: %s; %s, learning from scratch",
+                error,  # (it names the path)
                 f"moved to {bad}" if bad is not None else "left in place",
             )
             return

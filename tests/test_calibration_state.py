@@ -16,7 +16,7 @@ from rpic_can.journal import read_journal
 from rpic_can.replay import replay_journal
 from rpic_can.sdnotify import Notifier
 from rpic_can.sensor_compensation import CompensationConfig, WheelCalibration
-from rpic_can.service import CruiseService
+from rpic_can.service import CruiseService, preflight
 from sim.closed_loop import simulate
 from sim.fleet import get_car
 from sim.honest_drives import honest_config, honest_drive
@@ -132,6 +132,33 @@ def test_a_broken_file_is_moved_aside_and_the_car_starts_uncalibrated(
     service.run(0.2)
     assert load_state(path) is not None  # a fresh document replaces it; the bad one is kept
     assert (tmp_path / "calibration.json.bad").exists()
+
+
+def test_a_state_path_that_is_a_directory_is_never_moved(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """``state_path`` naming the state directory itself (``/var/lib/rpic-can``) is a slip that
+    must not cost the directory: check-config warns, the daemon runs uncalibrated and says the
+    state cannot be kept, and the directory stays where it is with everything in it."""
+    folder = tmp_path / "state"
+    folder.mkdir()
+    (folder / "journal.jsonl").write_text("{}\n")
+    config = parse_config(
+        {
+            "bus": {"interface": "virtual", "channel": f"caldir-{time.monotonic_ns()}"},
+            "compensation": {"state_path": str(folder)},
+        }
+    )
+    [warning] = preflight(config)
+    assert f"compensation.state_path: {folder} is a directory" in warning, warning
+    assert move_aside(folder) is None
+    caplog.set_level(logging.INFO, logger="rpic_can.service")
+    service = CruiseService(config, notifier=Notifier({}))
+    service.run(0.2)
+    assert folder.is_dir() and (folder / "journal.jsonl").read_text() == "{}\n"
+    assert not (tmp_path / "state.bad").exists()
+    assert "is a directory, not a state file" in caplog.text and "left in place" in caplog.text
+    assert "cannot be saved" in caplog.text
 
 
 def test_a_journal_replays_from_the_calibration_it_started_with(tmp_path: Path) -> None:

@@ -33,6 +33,7 @@ from rpic_can.journal import (
     SentFrame,
     TickEntry,
     encode_record,
+    journal_path_problem,
     read_journal,
     rotated_path,
 )
@@ -240,13 +241,51 @@ def test_the_drive_rotated_once_into_two_segments(drive: Drive) -> None:
 # ---------------------------------------------------------------------------------- writer
 def test_an_existing_journal_is_kept_as_path_1(tmp_path: Path) -> None:
     path = tmp_path / "j.jsonl"
-    path.write_text("previous run\n")
+    path.write_text(PREVIOUS_RUN)
     writer = JournalWriter(path, header(), max_bytes=1 << 20)
     assert writer.open()
     writer.tick(tick_entry(0))
     writer.close(reason="stopped", ticks=1, overruns=0)
-    assert rotated_path(path).read_text() == "previous run\n"
+    assert rotated_path(path).read_text() == PREVIOUS_RUN
     assert [r["type"] for r in lines(path)] == ["header", "tick", "end"]
+
+
+PREVIOUS_RUN = '{"type": "header", "format": "rpic_can-tick-journal"}\n{"type": "tick"}\n'
+"""What an earlier run's journal starts like (a JSON object), as far as the writer looks."""
+
+
+@pytest.mark.parametrize("which", ["path", "rotated"])
+def test_a_file_that_is_not_a_journal_is_never_renamed_nor_replaced(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, which: str
+) -> None:
+    """A journal path given by mistake (someone's notes, a calibration document's path) turns
+    the journal off; the file it names and the PATH.1 beside it stay as they were."""
+    path = tmp_path / "notes.txt"
+    other = path if which == "path" else rotated_path(path)
+    other.write_text("someone's notes\n")
+    if which == "rotated":
+        path.write_text(PREVIOUS_RUN)
+    writer = JournalWriter(path, header(), max_bytes=1 << 20)
+    with caplog.at_level(logging.ERROR, logger="rpic_can.journal"):
+        assert not writer.open()
+    assert writer.failed and not writer.active
+    writer.close(reason="stopped", ticks=0, overruns=0)
+    assert other.read_text() == "someone's notes\n"
+    if which == "path":
+        assert not rotated_path(path).exists()
+    else:
+        assert path.read_text() == PREVIOUS_RUN
+    [error] = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
+    assert f"{other} exists and is not a journal" in error and "journal off" in error, error
+    assert journal_path_problem(path) is not None
+
+
+def test_an_empty_file_or_nothing_at_the_journal_path_is_fine(tmp_path: Path) -> None:
+    assert journal_path_problem(tmp_path / "new.jsonl") is None
+    (tmp_path / "empty.jsonl").touch()
+    assert journal_path_problem(tmp_path / "empty.jsonl") is None
+    (tmp_path / "old.jsonl").write_text(PREVIOUS_RUN)
+    assert journal_path_problem(tmp_path / "old.jsonl") is None
 
 
 def test_rotation_keeps_one_older_segment_and_each_file_has_a_header(tmp_path: Path) -> None:
@@ -379,7 +418,7 @@ def test_a_journal_path_that_is_a_directory_is_refused_and_never_renamed(
     directory.mkdir()
     (directory / "keep.txt").write_text("someone's files\n")
     if which == "rotated":
-        path.write_text("previous run\n")
+        path.write_text(PREVIOUS_RUN)
     writer = JournalWriter(path, header(), max_bytes=1 << 20)
     with caplog.at_level(logging.ERROR, logger="rpic_can.journal"):
         assert not writer.open()
@@ -391,7 +430,7 @@ def test_a_journal_path_that_is_a_directory_is_refused_and_never_renamed(
     if which == "path":
         assert not rotated_path(path).exists()
     else:
-        assert path.read_text() == "previous run\n"
+        assert path.read_text() == PREVIOUS_RUN
     [error] = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
     assert f"{directory} is a directory, not a journal file" in error and "journal off" in error
 
