@@ -27,6 +27,7 @@ import can
 
 from rpic_can.config import ServiceConfig, TelemetryConfig
 from rpic_can.cruise import TickResult
+from rpic_can.journal import journal_path_problem
 from rpic_can.sdnotify import Notifier
 from rpic_can.service import CruiseService
 from rpic_can.telemetry import RERUN_MISSING, rerun_available
@@ -186,8 +187,18 @@ def demo_options(
             raise DemoOptionError(f"--journal: the folder {journal.parent} does not exist")
         if not os.access(journal.parent, os.W_OK):
             raise DemoOptionError(f"--journal: cannot write in the folder {journal.parent}")
+        problem = journal_path_problem(journal)
+        if problem is not None:
+            raise DemoOptionError(f"--journal: {problem}")
     options = DemoOptions(duration, Path(out_dir), parsed, seed, record, figure, journal)
     targets = [p for p in (options.rrd_path, options.png_path) if p is not None]
+    if journal is not None:
+        for target in targets:
+            if os.path.abspath(target) == os.path.abspath(journal):
+                raise DemoOptionError(
+                    f"--journal: {journal} is the demo's own {target.suffix} output "
+                    f"(--out {options.out_dir}); name another file"
+                )
     _prepare_output(options.out_dir, targets)
     return options
 
@@ -207,6 +218,8 @@ class DemoSummary:
         stopped_by: what ended the drive early (e.g. ``SIGINT``), None when it ran its time.
         notes: further lines to print.
         figure_error: why the figure could not be written, None when it was (or not asked).
+        journal_path: the tick journal written (None: not asked, or see ``journal_error``).
+        journal_error: why the tick journal asked for was not written whole, None when it was.
         failure: the exception that ended the drive (the service logged it and sent its
             inactive request first), None after a clean end.
     """
@@ -227,6 +240,8 @@ class DemoSummary:
     notes: tuple[str, ...] = field(default_factory=tuple)
     figure_error: str | None = None
     failure: str | None = None
+    journal_path: Path | None = None
+    journal_error: str | None = None
 
     def lines(self) -> list[str]:
         if self.ticks == 0:
@@ -264,6 +279,10 @@ class DemoSummary:
             out.append(f"  figure: {self.png_path}")
         if self.figure_error is not None:
             out.append(f"  no figure: {self.figure_error}")
+        if self.journal_path is not None:
+            out.append(f"  tick journal: {self.journal_path}")
+        if self.journal_error is not None:
+            out.append(f"  no tick journal: {self.journal_error}")
         return out
 
 
@@ -357,7 +376,15 @@ class Demo:
             ecu_bus.shutdown()
         png, figure_error = self._draw(recorder)
         summary = summarise(recorder, service, o, png, self.stopped_by, figure_error)
-        return replace(summary, failure=failure)
+        journal_path, journal_error = None, None
+        if o.journal is not None:
+            if service.journal is None or service.journal.failed:
+                journal_error = f"{o.journal} was not written whole (the log above says why)"
+            else:
+                journal_path = o.journal
+        return replace(
+            summary, failure=failure, journal_path=journal_path, journal_error=journal_error
+        )
 
     def _draw(self, recorder: DemoRecorder) -> tuple[Path | None, str | None]:
         o = self.options

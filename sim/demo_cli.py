@@ -25,8 +25,8 @@ def build_parser() -> argparse.ArgumentParser:
         "one process. Writes OUT/demo.rrd and OUT/demo.png. Ctrl-C (SIGINT), SIGTERM or "
         "SIGHUP ends the drive early and cleanly: the summary and the figure of what was "
         "driven are still written, and the exit status is 0. Exit 1: the drive ended on an "
-        "internal error (summary and figure still written) or the figure could not be "
-        "written. Exit 2: a wrong option (nothing is driven).",
+        "internal error (summary and figure still written), or the figure or the tick "
+        "journal asked for could not be written. Exit 2: a wrong option (nothing is driven).",
         epilog="attack kinds (any case): bias: adds MAG m/s; ramp: adds MAG m/s per second "
         "since the start; freeze: repeats the reading at the start (MAG optional); gaussian: "
         "adds zero-mean Gaussian noise of standard deviation MAG m/s (>= 0; also 'noise'); "
@@ -129,6 +129,9 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_FAILURE
     if summary.figure_error is not None:
         print(f"rpic-can demo: --out: {summary.figure_error}", file=sys.stderr)
+        return EXIT_FAILURE
+    if summary.journal_error is not None:
+        print(f"rpic-can demo: --journal: {summary.journal_error}", file=sys.stderr)
         return EXIT_FAILURE
     return EXIT_OK
 

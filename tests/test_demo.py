@@ -566,3 +566,42 @@ def test_a_journal_path_that_is_a_folder_is_refused_before_driving(tmp_path: Pat
         demo_options(2.0, out_dir=tmp_path, record=False, journal=tmp_path)
     with pytest.raises(DemoOptionError, match="--journal: the folder .* does not exist"):
         demo_options(2.0, out_dir=tmp_path, record=False, journal=tmp_path / "no" / "j.jsonl")
+
+
+def test_a_journal_path_that_would_cost_another_file_is_refused_before_driving(
+    tmp_path: Path,
+) -> None:
+    """The demo's own figure or recording, or someone's file that is not a journal, is never
+    the journal (before, the figure was written over the journal, or the notes moved to .1)."""
+    with pytest.raises(DemoOptionError, match=r"--journal: .*demo\.png is the demo's own \.png"):
+        demo_options(2.0, out_dir=tmp_path, record=False, journal=tmp_path / "demo.png")
+    with pytest.raises(DemoOptionError, match=r"--journal: .*demo\.rrd is the demo's own \.rrd"):
+        demo_options(2.0, out_dir=tmp_path, figure=False, journal=Path(f"{tmp_path}/./demo.rrd"))
+    notes = tmp_path / "notes.txt"
+    notes.write_text("someone's notes\n")
+    with pytest.raises(DemoOptionError, match="--journal: .*notes.txt exists and is not a journal"):
+        demo_options(2.0, out_dir=tmp_path, record=False, journal=notes)
+    assert notes.read_text() == "someone's notes\n"
+
+
+def test_a_journal_that_was_not_written_is_reported_and_exits_1(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from rpic_can.journal import JournalWriter
+
+    def refuse(self: JournalWriter) -> bool:
+        self._fail(OSError(28, "No space left on device"))
+        return False
+
+    monkeypatch.setattr(JournalWriter, "open", refuse)
+    journal = tmp_path / "j.jsonl"
+    base = ["demo", "--duration", "0.3", "--out", str(tmp_path), "--no-rrd", "--no-png"]
+    rc = main([*base, "--journal", str(journal)])
+    out, err = capsys.readouterr()
+    assert rc == 1
+    assert out.startswith("demo: 0.3 s") and f"no tick journal: {journal} was not written" in out
+    assert f"--journal: {journal} was not written whole" in err and "Traceback" not in err
+    monkeypatch.undo()  # the same drive with a journal that opens: exit 0, and it says where
+    rc = main([*base, "--journal", str(journal)])
+    out, _ = capsys.readouterr()
+    assert rc == 0 and f"tick journal: {journal}" in out and journal.stat().st_size > 0
