@@ -227,6 +227,23 @@ def _is_journal(path: Path) -> bool:
     return looks_like_journal(path) or name.endswith((".jsonl", ".json", ".jsonl.gz"))
 
 
+def _out_files(out: Path) -> tuple[Path, Path | None]:
+    """The file ``--out`` names (a symbolic link's target) and the ``.partial`` file it is
+    written to first, or None for a device or a pipe, which is written directly."""
+    target = out.resolve() if out.is_symlink() else out
+    if target.exists() and not target.is_file():
+        return target, None
+    return target, target.with_name(target.name + ".partial")
+
+
+def _not_written(out: Path, partial: Path | None) -> str:
+    """What a replay that stopped half-way left of its ``--out``."""
+    if partial is None:
+        return f"{out}: incomplete"
+    kept = f"; the ticks replayed before it are in {partial}" if partial.exists() else ""
+    return f"{out}: not written (a previous {out.name} is unchanged){kept}"
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from itertools import chain
 
@@ -280,6 +297,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         return EXIT_USAGE
 
     to_stdout = out is None and not args.check
+    target, partial = _out_files(out) if out is not None else (Path(), None)
     # Progress on stderr, only when it is a terminal (disable=None); a journal's size in lines
     # bounds its ticks, a bus log's count is not known before it has been read.
     total = journal.line_count() if journal is not None and sys.stderr.isatty() else None
@@ -303,13 +321,19 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                 return EXIT_USAGE
             rows = chain([first], replayed)
             if out is not None:
+                # A file is written beside itself and renamed over the old one only when whole:
+                # a replay that fails half-way leaves the previous --out as it was. (A device or
+                # a pipe is written as it goes.)
+                written = partial or target
                 try:
-                    fh = out.open("w", encoding="utf-8", newline="")
+                    fh = written.open("w", encoding="utf-8", newline="")
                 except OSError as error:
-                    print(f"--out: cannot write {out}: {error.strerror}", file=sys.stderr)
+                    print(f"--out: cannot write {written}: {error.strerror}", file=sys.stderr)
                     return EXIT_USAGE
                 with fh:
                     _write_ticks(replay, rows, fh, "jsonl" if out.suffix == ".jsonl" else "csv")
+                if partial is not None:
+                    os.replace(partial, target)
             elif to_stdout:
                 _write_ticks(replay, rows, sys.stdout, "csv")
                 sys.stdout.flush()
@@ -319,7 +343,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     except (JournalError, BusLogError) as error:
         print(error, file=sys.stderr)
         if out is not None:
-            print(f"{out}: incomplete", file=sys.stderr)
+            print(_not_written(out, partial), file=sys.stderr)
         return EXIT_USAGE
     except BrokenPipeError:
         if not to_stdout:
@@ -333,7 +357,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         print(f"{what}: {error.strerror or error}", file=sys.stderr)
         return EXIT_FAILURE
     except KeyboardInterrupt:
-        print("replay: interrupted" + (f"; {out} is incomplete" if out else ""), file=sys.stderr)
+        print(
+            "replay: interrupted" + (f"; {_not_written(out, partial)}" if out else ""),
+            file=sys.stderr,
+        )
         return interrupted
 
     summary = replay.summary

@@ -146,7 +146,31 @@ def test_a_journal_whose_ticks_go_back_in_time_is_malformed(
     rc, _, err = replay(capsys, bad, "--check")
     assert rc == 2 and f"{bad} line 8 (k=" in err and "goes back in time" in err, err
     rc, _, err = replay(capsys, bad, "--out", tmp_path / "back.csv")
-    assert rc == 2 and f"{tmp_path / 'back.csv'}: incomplete" in err
+    assert rc == 2 and f"{tmp_path / 'back.csv'}: not written" in err, err
+
+
+def test_a_replay_that_fails_half_way_leaves_the_previous_out_as_it_was(
+    journal: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--out is written beside itself and renamed over the old one only when whole: a replay
+    that fails half-way costs neither the previous output nor what it had replayed."""
+    out = tmp_path / "ticks.csv"
+    rc, _, err = replay(capsys, journal, "--out", out)
+    assert rc == 0, err
+    good = out.read_text()
+    assert not out.with_name("ticks.csv.partial").exists()
+
+    def back(obj: dict) -> dict:
+        return {**obj, "now_s": obj["now_s"] - 5.0}
+
+    bad = edited(journal, tmp_path / "back.jsonl", 8, back)
+    rc, _, err = replay(capsys, bad, "--out", out)
+    partial = out.with_name("ticks.csv.partial")
+    assert rc == 2 and f"{out}: not written (a previous ticks.csv is unchanged)" in err, err
+    assert f"the ticks replayed before it are in {partial}" in err, err
+    assert out.read_text() == good
+    rows = [line for line in partial.read_text().splitlines() if not line.startswith("#")]
+    assert 1 < len(rows) < len(good.splitlines())  # the header and the ticks before line 8
 
 
 @pytest.mark.parametrize(
@@ -395,3 +419,18 @@ def test_read_bus_log_names_the_line_of_a_bad_frame(tmp_path: Path) -> None:
     path = write(tmp_path / "x.log", FRAMES[0] + "\nnonsense here\n" + FRAMES[1] + "\n")
     with pytest.raises(BusLogError, match=r"x.log line 2: not a candump -L line"):
         list(read_bus_log(path))
+
+
+def test_out_through_a_symbolic_link_writes_its_target_and_keeps_the_link(
+    journal: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    target = tmp_path / "kept" / "ticks.csv"
+    target.parent.mkdir()
+    target.write_text("old\n")
+    link = tmp_path / "latest.csv"
+    link.symlink_to(target)
+    rc, _, err = replay(capsys, journal, "--out", link)
+    assert rc == 0, err
+    assert link.is_symlink() and link.resolve() == target
+    assert target.read_text() != "old\n" and target.read_text().count("\n") > 10
+    assert not (target.parent / "ticks.csv.partial").exists()
