@@ -11,6 +11,7 @@ and in m/s (DESIGN.md §2b).
 
 from __future__ import annotations
 
+import math
 import os
 import tomllib
 from functools import lru_cache
@@ -27,6 +28,7 @@ from pydantic import (
 
 from rpic_can.codec import Codec
 from rpic_can.fusion import max_corrupted as fusion_max_corrupted
+from rpic_can.powertrain_lag import MAX_DEAD_TICKS
 from rpic_can.secoc import SecurityConfig
 from rpic_can.section import Section, names_a_file
 from rpic_can.sensor_compensation import CompensationConfig
@@ -416,6 +418,13 @@ class ServiceConfig(Section):
                 f"{enabled} enabled sensors tolerate (a healthy majority is needed)"
             )
         self._files_of_their_own()
+        dead_ticks = math.ceil(self.controller.max_dead_time_s / self.loop.tick_s)
+        if self.controller.form == "vehicle" and dead_ticks > MAX_DEAD_TICKS:
+            raise ValueError(
+                f"controller.max_dead_time_s: {self.controller.max_dead_time_s:g} s is "
+                f"{dead_ticks} ticks at loop.rate_hz {self.loop.rate_hz:g}, more than the "
+                f"{MAX_DEAD_TICKS} the lag identification considers; lower one of them"
+            )
         per_tick = self.safety.rate_limit_nm_per_s * self.loop.tick_s
         step = torque_signal_range()[2]
         if per_tick < step:

@@ -100,7 +100,7 @@ def key_file_path(configured: Path | None) -> Path:
     directory = os.environ.get("CREDENTIALS_DIRECTORY")
     if not directory:
         raise KeyFileError(
-            "security: mode 'secoc' needs a key: set security.key_file, or run under systemd "
+            "mode 'secoc' needs a key: set security.key_file, or run under systemd "
             f"with LoadCredential={CREDENTIAL_NAME}:/path/to/key (see docs/security.md)"
         )
     return Path(directory) / CREDENTIAL_NAME

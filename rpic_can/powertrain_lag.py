@@ -23,7 +23,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-__all__ = ["LagEstimate", "LagEstimator"]
+__all__ = ["MAX_DEAD_TICKS", "LagEstimate", "LagEstimator"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,6 +52,10 @@ class LagEstimate:
         return self.dead_ticks * self.tick_s
 
 
+MAX_DEAD_TICKS = 200
+"""Most dead-time ticks the identification considers (each is a candidate it keeps fitting)."""
+
+
 class LagEstimator:
     """Recursive least squares for ``γ`` at every dead time from 0 to ``max_dead_ticks``.
 
@@ -78,8 +82,10 @@ class LagEstimator:
     ) -> None:
         if not (math.isfinite(tick_s) and tick_s > 0.0):
             raise ValueError(f"tick_s: must be finite and > 0, got {tick_s}")
-        if not (isinstance(max_dead_ticks, int) and 0 <= max_dead_ticks <= 200):
-            raise ValueError(f"max_dead_ticks: must be an int in [0, 200], got {max_dead_ticks}")
+        if not (isinstance(max_dead_ticks, int) and 0 <= max_dead_ticks <= MAX_DEAD_TICKS):
+            raise ValueError(
+                f"max_dead_ticks: must be an int in [0, {MAX_DEAD_TICKS}], got {max_dead_ticks}"
+            )
         if not (math.isfinite(prior_lag_s) and prior_lag_s >= 0.0):
             raise ValueError(f"prior_lag_s: must be finite and >= 0, got {prior_lag_s}")
         if not (math.isfinite(forgetting) and 0.0 < forgetting <= 1.0):

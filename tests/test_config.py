@@ -104,6 +104,12 @@ def test_example_config_passes_and_matches_the_defaults() -> None:
             "(file)",
             "security.state_path and security.key_file: both name /etc/k.key",
         ),
+        # the tick count the lag identification is built with, named by the settings that set it
+        (
+            {"loop": {"rate_hz": 1000, "control_period_s": 0.001, "status_rate_hz": 100}},
+            "(file)",
+            "controller.max_dead_time_s: 0.25 s is 250 ticks at loop.rate_hz 1000",
+        ),
         # the car's believed range, in the units written (tonnes for kg overflowed the filter)
         ({"controller": {"mass_min_kg": 1e-300}}, "controller.mass_min_kg", "greater than or"),
         ({"controller": {"mass_max_kg": 4.0}}, "controller.mass_max_kg", "greater than or"),
