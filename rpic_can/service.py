@@ -39,6 +39,7 @@ from typing import Any
 import can
 
 from rpic_can.arrival import SocketWaits, arrival
+from rpic_can.bus_errors import bus_open_reason
 from rpic_can.calibration_store import load_state, move_aside, save_state
 from rpic_can.codec import Codec
 from rpic_can.config import ServiceConfig
@@ -300,7 +301,7 @@ def _open_bus(config: ServiceConfig, link: SecureLink | None) -> can.BusABC:
     except (OSError, can.CanError, ValueError) as error:
         raise BusOpenError(
             f"cannot open the CAN bus (interface {bus.interface!r}, channel {bus.channel!r}): "
-            f"{error}"
+            f"{bus_open_reason(error, bus.channel)}"
         ) from error
 
 

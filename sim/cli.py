@@ -14,7 +14,6 @@ what it can only check once it runs (``main`` prints it).
 from __future__ import annotations
 
 import argparse
-import errno
 import importlib
 import math
 import sys
@@ -158,17 +157,14 @@ def open_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
     """
     import can
 
+    from rpic_can.bus_errors import bus_open_reason
+
     try:
         return can.Bus(interface=interface, channel=channel, **kwargs)
     except (can.CanError, OSError, ValueError) as error:
-        reason = str(error) or type(error).__name__
-        if isinstance(error, OSError) and error.errno == errno.EAFNOSUPPORT:
-            reason += " (this kernel has no SocketCAN support)"
-        elif isinstance(error, OSError) and error.errno == errno.ENODEV:
-            reason += f" (no network interface {channel!r}; for a virtual one: "
-            reason += f"ip link add dev {channel} type vcan && ip link set up {channel})"
         raise UsageError(
-            f"--interface {interface} --channel {channel}: cannot open the CAN bus: {reason}"
+            f"--interface {interface} --channel {channel}: cannot open the CAN bus: "
+            f"{bus_open_reason(error, channel)}"
         ) from None
 
 

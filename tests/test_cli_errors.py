@@ -97,3 +97,8 @@ def test_a_bus_that_cannot_be_opened_is_one_line_not_a_traceback(tmp_path: Path)
     assert proc.returncode == 1  # runtime failure: the configuration is fine, the bus is not
     assert "Traceback" not in proc.stderr, proc.stderr
     assert "cannot open the CAN bus (interface 'socketcan', channel 'rpicnone0')" in proc.stderr
+    # and what the kernel's refusal means, whichever kernel this is
+    assert (
+        "(this kernel has no SocketCAN support)" in proc.stderr
+        or "(no network interface 'rpicnone0'; for a virtual one: ip link add" in proc.stderr
+    ), proc.stderr
