@@ -83,6 +83,19 @@ def _ramped(ramp: Ramp | None, at_s: float, last: float) -> float:
     return end if fraction >= 1.0 else start + fraction * (end - start)
 
 
+def _check_number(
+    name: str, value: object, *, optional: bool = False, at_least: float | None = None
+) -> None:
+    """``value`` a finite real number (a bool or a string is refused: never coerced), at least
+    ``at_least`` when given; None allowed when ``optional``. ValueError naming ``name``."""
+    if value is None and optional:
+        return
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"{name}: must be a finite number, got {value!r}")
+    if at_least is not None and value < at_least:
+        raise ValueError(f"{name}: must be >= {at_least:g}, got {value!r}")
+
+
 def _check_ramp_s(name: str, ramp: object, target_name: str, target: float | None) -> None:
     """A ramp duration ``name`` checked: a finite number of s, >= 0, > 0 only with a target."""
     if isinstance(ramp, bool) or not isinstance(ramp, int | float) or not math.isfinite(ramp):
@@ -134,6 +147,18 @@ class DriverEvent:
     curvature_ramp_s: float = 0.0
 
     def __post_init__(self) -> None:
+        # A script is typed by hand: a NaN time once held every later event back, a string
+        # set speed failed deep in the drive.
+        _check_number("time_s", self.time_s, at_least=0.0)
+        _check_number("set_speed_mps", self.set_speed_mps, optional=True, at_least=0.0)
+        for flag in ("engage", "resume", "cancel"):
+            if not isinstance(getattr(self, flag), bool):
+                raise ValueError(f"{flag}: must be true or false, got {getattr(self, flag)!r}")
+        _check_number("brake_s", self.brake_s, at_least=0.0)
+        _check_number("accel_s", self.accel_s, at_least=0.0)
+        _check_number("grade_percent", self.grade_percent, optional=True)
+        _check_number("extra_load_kg", self.extra_load_kg, optional=True, at_least=0.0)
+        _check_number("driver_speed_mps", self.driver_speed_mps, optional=True, at_least=0.0)
         _check_ramp_s("grade_ramp_s", self.grade_ramp_s, "grade_percent", self.grade_percent)
         k = self.curvature_per_m
         if k is not None:
@@ -159,6 +184,8 @@ class DriverScript:
     sensors: HonestSensors = field(default_factory=HonestSensors)
 
     def __post_init__(self) -> None:
+        _check_number("initial_speed_mps", self.initial_speed_mps, at_least=0.0)
+        _check_number("press_s", self.press_s, at_least=0.0)
         times = [e.time_s for e in self.events]
         if times != sorted(times):
             raise ValueError("events: must be in time order")
@@ -644,8 +671,22 @@ class _EcuListener(can.Listener):
 def load_script(path: str | Path) -> DriverScript:
     """Read a driver script from TOML: ``initial_speed_mps``, ``[vehicle]``, ``[[event]]``,
     ``[sensors]`` (the fields of :class:`HonestSensors`; arrays for its tuples)."""
-    data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    return script_from_dict(data, str(path))
+    file = Path(path)
+    try:
+        text = file.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise ValueError(
+            f"{file}: is not UTF-8 text (byte {error.start}): not a TOML driver script"
+        ) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ValueError(f"{file}: is not valid TOML: {error}") from None
+    return script_from_dict(data, str(file))
+
+
+SCRIPT_KEYS = ("initial_speed_mps", "press_s", "vehicle", "event", "sensors")
+"""What a driver script may hold at its top level (anything else is a typo: refused)."""
 
 
 def _tuples(value: Any) -> Any:
@@ -656,18 +697,36 @@ def _tuples(value: Any) -> Any:
 def script_from_dict(data: dict[str, Any], source: str = "<dict>") -> DriverScript:
     """A :class:`DriverScript` from a parsed TOML table (``source`` names it in errors)."""
     try:
-        vehicle = VehicleParams(**data.get("vehicle", {}))
-        events = tuple(DriverEvent(**e) for e in data.get("event", []))
+        unknown = sorted(set(data) - set(SCRIPT_KEYS))
+        if unknown:
+            raise ValueError(f"unknown keys {unknown}; a script holds {', '.join(SCRIPT_KEYS)}")
+        try:
+            vehicle = VehicleParams(**data.get("vehicle", {}))
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"vehicle: {error}") from None
+        events = tuple(_event(n, e) for n, e in enumerate(data.get("event", []), start=1))
         table = data.get("sensors", {})
         if not isinstance(table, dict):
             raise ValueError(f"sensors: must be a table, got {table!r}")
         sensors = HonestSensors(**{k: _tuples(v) for k, v in table.items()})
         return DriverScript(
-            initial_speed_mps=float(data.get("initial_speed_mps", 5.0)),
+            initial_speed_mps=data.get("initial_speed_mps", 5.0),
             vehicle=vehicle,
             events=events,
-            press_s=float(data.get("press_s", 0.3)),
+            press_s=data.get("press_s", 0.3),
             sensors=sensors,
         )
     except (TypeError, ValueError) as error:
         raise ValueError(f"{source}: invalid driver script: {error}") from None
+
+
+def _event(number: int, table: object) -> DriverEvent:
+    """The ``number``-th ``[[event]]`` table (1-based), errors prefixed with where it is."""
+    if not isinstance(table, dict):
+        raise ValueError(f"event {number}: must be a table, got {table!r}")
+    try:
+        return DriverEvent(**table)
+    except TypeError as error:  # an unknown key
+        raise ValueError(f"event {number}: {error}") from None
+    except ValueError as error:
+        raise ValueError(f"event {number} (time_s {table.get('time_s')!r}): {error}") from None

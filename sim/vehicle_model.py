@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 __all__ = ["LongitudinalVehicle", "VehicleParams"]
 
@@ -59,6 +59,10 @@ class VehicleParams:
     dead_time_s: float = 0.0
 
     def __post_init__(self) -> None:
+        for f in fields(self):  # every field is a number: a string or a bool is never coerced
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"{f.name}: must be a number, got {value!r}")
         positive = ("mass_kg", "wheel_radius_m", "air_density_kgpm3")
         for name in positive:
             value = getattr(self, name)

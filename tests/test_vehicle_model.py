@@ -302,3 +302,34 @@ def test_scripts_from_toml_take_the_grade_ramp() -> None:
     assert script.events[0].grade_ramp_s == 3
     with pytest.raises(ValueError, match="grade_ramp_s"):
         script_from_dict({"event": [{"time_s": 2.0, "grade_percent": 4.0, "grade_ramp_s": -3}]})
+
+
+@pytest.mark.parametrize(
+    ("document", "says"),
+    [
+        ({"initial_speed_mps": float("nan")}, "initial_speed_mps: must be a finite number"),
+        ({"initial_speed_mps": "10"}, "initial_speed_mps: must be a finite number, got '10'"),
+        ({"initial_speed_mps": True}, "initial_speed_mps: must be a finite number"),
+        ({"press_s": -1}, "press_s: must be >= 0"),
+        ({"evnt": [{"time_s": 1}]}, "unknown keys ['evnt']"),
+        ({"event": [{"time_s": float("nan")}]}, "event 1 (time_s nan): time_s: must be a finite"),
+        ({"event": [{"time_s": "1"}]}, "time_s: must be a finite number, got '1'"),
+        ({"event": [{"time_s": 1, "engage": "yes"}]}, "engage: must be true or false"),
+        ({"event": [{"time_s": 1, "set_speed_mps": "fast"}]}, "set_speed_mps: must be a finite"),
+        ({"event": [{"time_s": 1, "set_speed_mps": float("nan")}]}, "set_speed_mps: must be a"),
+        ({"event": [{"time_s": 1, "brake_s": float("nan")}]}, "brake_s: must be a finite"),
+        ({"event": [{"time_s": 1, "extra_load_kg": -1e9}]}, "extra_load_kg: must be >= 0"),
+        ({"event": [{"time_s": 1, "speed": 3}]}, "event 1: "),
+        ({"event": [1.0]}, "event 1: must be a table"),
+        ({"vehicle": {"mass_kg": "heavy"}}, "vehicle: mass_kg: must be a number, got 'heavy'"),
+    ],
+)
+def test_a_driver_script_refuses_what_it_would_have_misread(
+    document: dict[str, object], says: str
+) -> None:
+    """A hand-typed script is checked as strictly as the daemon's configuration: before, a NaN
+    time held back every later event, '10' became 10 and an unknown key was ignored."""
+    with pytest.raises(ValueError) as info:
+        script_from_dict(document, "s.toml")
+    assert str(info.value).startswith("s.toml: invalid driver script: "), info.value
+    assert says in str(info.value), info.value
