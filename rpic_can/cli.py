@@ -521,6 +521,12 @@ def _describe_tick(t: ReplayTick) -> str:
         text += f" [{t.logged_data.hex()}]"
     if t.request_match is not False and t.status_match is False:
         text += " (the status frame differs)"
+    if t.request_match is not False and t.decision_match is False:
+        text += (
+            " (the decision differs from the journal's: its gate state, latched fault, trusted "
+            "sensors, forced faults or overrun count; replayed: fault "
+            f"{t.fault.name.lower()}, trusted mask {t.trusted_mask:05b})"
+        )
     return text
 
 

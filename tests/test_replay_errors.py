@@ -434,3 +434,21 @@ def test_out_through_a_symbolic_link_writes_its_target_and_keeps_the_link(
     assert link.is_symlink() and link.resolve() == target
     assert target.read_text() != "old\n" and target.read_text().count("\n") > 10
     assert not (target.parent / "ticks.csv.partial").exists()
+
+
+def test_a_tick_whose_decision_differs_says_so_beside_equal_request_bytes(
+    journal: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The first differing tick once showed two equal payloads and no word of what differed
+    (the trusted sensors): a difference in the decision alone is named."""
+
+    def trusted(obj: dict) -> dict:
+        return {**obj, "trusted_mask": 0b10101}
+
+    bad = edited(journal, tmp_path / "decision.jsonl", 9, trusted)
+    rc, out, _ = replay(capsys, bad, "--check")
+    assert rc == 1
+    [line] = [x for x in out.splitlines() if "first differing tick" in x]
+    replayed, logged = line.split("replayed ")[1].split("[")[1][:16], line.split("logged ")[1]
+    assert replayed in logged  # the request bytes are equal
+    assert "(the decision differs from the journal's" in line and "trusted mask 00000" in line
