@@ -172,6 +172,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except ConfigError as error:
         print(error, file=sys.stderr)
         return EXIT_USAGE
+    if args.duration is not None and args.duration < config.loop.tick_s:
+        print(
+            f"--duration: {args.duration:g} s is shorter than one tick ({config.loop.tick_s:g} s "
+            f"at loop.rate_hz {config.loop.rate_hz:g}): nothing would run",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
     from rpic_can.service import CruiseService
 
     try:

@@ -166,6 +166,12 @@ def demo_options(
         raise DemoOptionError(
             f"--duration: must be a finite number of seconds > 0, got {duration_s}"
         )
+    tick_s = ServiceConfig().loop.tick_s  # the demo's daemon runs the default loop
+    if duration < tick_s:
+        raise DemoOptionError(
+            f"--duration: {duration:g} s is shorter than one tick ({tick_s:g} s): nothing "
+            "would be driven"
+        )
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise DemoOptionError(f"--seed: must be an integer >= 0, got {seed!r}")
     parsed = tuple(a if isinstance(a, SensorAttack) else parse_attack(a) for a in attacks)

@@ -102,3 +102,20 @@ def test_a_bus_that_cannot_be_opened_is_one_line_not_a_traceback(tmp_path: Path)
         "(this kernel has no SocketCAN support)" in proc.stderr
         or "(no network interface 'rpicnone0'; for a virtual one: ip link add" in proc.stderr
     ), proc.stderr
+
+
+def test_a_run_shorter_than_one_tick_is_refused(tmp_path: Path) -> None:
+    config = tmp_path / "c.toml"
+    config.write_text('[bus]\ninterface = "virtual"\nchannel = "short"\n')
+    command = [sys.executable, "-m", "rpic_can.cli", "run", "--config", str(config)]
+    proc = subprocess.run(
+        [*command, "--duration", "1e-300"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "--duration: 1e-300 s is shorter than one tick (0.01 s at loop.rate_hz 100)" in (
+        proc.stderr
+    )

@@ -201,6 +201,7 @@ def test_an_internal_error_in_the_drive_still_summarises_and_exits_1(
         (["--duration=-inf"], "--duration", "finite"),
         (["--duration", "0"], "--duration", "> 0"),
         (["--duration", "-3"], "--duration", "> 0"),
+        (["--duration", "1e-300"], "--duration", "shorter than one tick (0.01 s)"),
         (["--seed", "-1"], "--seed", ">= 0"),
         (["--attack", "FL:bias:nan"], "--attack", "finite"),
         (["--attack", "FL:bias:inf"], "--attack", "finite"),
