@@ -619,10 +619,16 @@ class Journal:
                 else:
                     self.end = record
         if self.end is None:
-            self.warnings.append(
-                f"{self.paths[-1]}: no end record: the daemon did not close the journal "
-                "(killed, crashed, or still running)"
-            )
+            last_path = self.paths[-1]
+            newer = last_path.with_name(last_path.name.removesuffix(".1"))
+            if last_path.name.endswith(".1") and newer.is_file():
+                why = (
+                    f"it is a rotated segment, and its run may continue in {newer} (give "
+                    f"{last_path} {newer}, oldest first)"
+                )
+            else:
+                why = "the daemon did not close the journal (killed, crashed, or still running)"
+            self.warnings.append(f"{last_path}: no end record: {why}")
 
     def line_count(self) -> int:
         """Lines in the files after their headers: an upper bound on the ticks (``final`` and

@@ -506,6 +506,16 @@ def test_a_truncated_last_line_is_skipped_with_a_warning(drive: Drive, tmp_path:
     assert any("no end record" in w for w in journal.warnings)
 
 
+def test_a_rotated_segment_read_alone_says_where_its_run_goes_on(drive: Drive) -> None:
+    """PATH.1 alone has no end record because it was rotated, not because the daemon died: the
+    warning says so while PATH is beside it, and says a crash when it is not."""
+    journal = read_journal(drive.rotated)
+    list(journal)
+    [warning] = [w for w in journal.warnings if "no end record" in w]
+    assert f"a rotated segment, and its run may continue in {drive.journal}" in warning
+    assert "crashed" not in warning
+
+
 def bad_journal(tmp_path: Path, drive: Drive, line: int, edit: Any) -> Path:
     records = drive.rotated.read_text().splitlines()
     records[line - 1] = edit(records[line - 1])
