@@ -737,7 +737,18 @@ def _records(path: Path, warnings: list[str]) -> Iterator[tuple[str, Body]]:
         while True:
             try:
                 raw = fh.readline()
-            except (OSError, EOFError) as error:
+            except EOFError as error:  # a .gz cut short: its complete lines are kept
+                warnings.append(
+                    f"{path}: the compressed file ends early ({_why(error)}); the records "
+                    f"before line {number + 1} are read, the rest is lost"
+                )
+                if pending is not None:
+                    cut = not pending[1].endswith(b"\n")
+                    record = _record(path, *pending, cut=cut, warnings=warnings)
+                    if record is not None:
+                        yield record
+                return
+            except OSError as error:
                 raise JournalError(f"{path}: cannot be read: {_why(error)}") from None
             if pending is not None:
                 cut = not raw and not pending[1].endswith(b"\n")  # a last line cut short

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import gzip
 import json
 import logging
 import math
@@ -504,6 +505,24 @@ def test_a_truncated_last_line_is_skipped_with_a_warning(drive: Drive, tmp_path:
         "truncated last line" in w and f"line {len(full) + 1}" in w for w in journal.warnings
     )
     assert any("no end record" in w for w in journal.warnings)
+
+
+def test_a_gzipped_journal_reads_as_the_plain_one_and_cut_short_keeps_its_lines(
+    drive: Drive, tmp_path: Path
+) -> None:
+    """A journal compressed for keeping (``gzip journal.jsonl.1``) reads the same; one whose
+    copy was cut short reads its complete lines with a warning, as a plain one cut short does
+    (it was refused whole before)."""
+    whole = tmp_path / "j.jsonl.gz"
+    whole.write_bytes(gzip.compress(drive.rotated.read_bytes()))
+    full = list(read_journal(drive.rotated))
+    assert list(read_journal(whole)) == full
+    cut = tmp_path / "cut.jsonl.gz"
+    cut.write_bytes(whole.read_bytes()[: len(whole.read_bytes()) // 2])
+    journal = read_journal(cut)
+    ticks = list(journal)
+    assert 10 < len(ticks) < len(full) and ticks == full[: len(ticks)]
+    assert any("the compressed file ends early" in w for w in journal.warnings), journal.warnings
 
 
 def test_a_rotated_segment_read_alone_says_where_its_run_goes_on(drive: Drive) -> None:
