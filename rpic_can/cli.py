@@ -76,6 +76,18 @@ def _setup_logging(verbose: bool) -> None:
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(_JournaldFormatter(fmt) if under_journald() else logging.Formatter(fmt))
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, handlers=[handler])
+    # The rerun SDK's own log lines (its Rust logger) are coloured even into a pipe: into the
+    # systemd journal or a log file they would carry escape codes. It honours NO_COLOR, read
+    # when it starts (after this); a user's own setting stays.
+    if not _is_terminal(sys.stderr):
+        os.environ.setdefault("NO_COLOR", "1")
+
+
+def _is_terminal(stream: object) -> bool:
+    try:
+        return bool(stream.isatty())  # type: ignore[attr-defined]
+    except (AttributeError, ValueError, OSError):
+        return False
 
 
 def _cmd_check_config(args: argparse.Namespace) -> int:

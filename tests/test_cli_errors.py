@@ -3,6 +3,7 @@ message and exit 2 — never a traceback."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -119,3 +120,26 @@ def test_a_run_shorter_than_one_tick_is_refused(tmp_path: Path) -> None:
     assert "--duration: 1e-300 s is shorter than one tick (0.01 s at loop.rate_hz 100)" in (
         proc.stderr
     )
+
+
+def test_the_rerun_sdks_log_lines_carry_no_colour_codes_into_a_pipe(tmp_path: Path) -> None:
+    """Under systemd stderr is the journal: the rerun SDK's warnings (here: a recording without
+    its footer) must be plain text there, as the daemon's own lines are."""
+    config = tmp_path / "c.toml"
+    config.write_text(
+        '[bus]\ninterface = "virtual"\nchannel = "nocolour"\n'
+        f'[telemetry]\nsave_path = "{tmp_path / "x.rrd"}"\nfile_footer = false\n'
+    )
+    env = {k: v for k, v in os.environ.items() if k != "NO_COLOR"}
+    command = [sys.executable, "-m", "rpic_can.cli", "run", "--config", str(config)]
+    proc = subprocess.run(
+        [*command, "--duration", "0.5"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+        env=env,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "write_footer=false" in proc.stderr  # the SDK's warning is there ...
+    assert "\x1b[" not in proc.stderr, proc.stderr  # ... without escape codes
