@@ -56,6 +56,49 @@ __all__ = ["DelayLine", "register", "run"]
 
 KINDS = ("bad-crc", "repeat-counter", "flood", "delay", "spoof", "replay")
 
+OPTION_KINDS: dict[str, tuple[str, ...]] = {
+    "message": ("bad-crc", "repeat-counter", "delay"),
+    "rate_hz": ("bad-crc", "repeat-counter", "flood"),
+    "delay_s": ("delay",),
+    "offset": ("spoof",),
+    "torque_offset": ("spoof",),
+    "targets": ("spoof", "replay"),
+    "record_s": ("replay",),
+    "copies": ("spoof",),
+    "ramp_s": ("spoof",),
+    "secured": ("spoof", "delay"),
+}
+"""The kinds each kind-specific option acts on: given with another kind, it is refused (it
+would be ignored: a bad-crc attack told --targets GNSS_SPEED attacked the rear wheels)."""
+
+OPTION_DEFAULTS: dict[str, object] = {
+    "message": "WHEEL_SPEEDS_REAR",
+    "rate_hz": 20.0,
+    "delay_s": 0.5,
+    "offset": -3.0,
+    "torque_offset": 1000.0,
+    "record_s": 10.0,
+    "copies": 3,
+    "ramp_s": 3.0,
+}
+"""What a kind-specific option is when not given (None on the command line: not given)."""
+
+
+def _kind_options(args: argparse.Namespace) -> None:
+    """Refuse a kind-specific option given with a kind it does not act on; fill the defaults
+    of those not given (UsageError naming the option)."""
+    for dest, kinds in OPTION_KINDS.items():
+        given = getattr(args, dest) not in (None, False)
+        if given and args.kind not in kinds:
+            option = "--" + dest.replace("_", "-")
+            raise UsageError(
+                f"{option}: acts on --kind {' / '.join(kinds)} only, not on --kind {args.kind} "
+                "(it would be ignored)"
+            )
+    for dest, default in OPTION_DEFAULTS.items():
+        if getattr(args, dest) is None:
+            setattr(args, dest, default)
+
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``attack`` subcommand."""
@@ -79,17 +122,19 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--message",
         choices=messages,
-        default="WHEEL_SPEEDS_REAR",
+        default=None,
         metavar="MESSAGE",
-        help=f"target message (not flood), one of: {', '.join(messages)}",
+        help=f"bad-crc, repeat-counter, delay: the target message, one of: {', '.join(messages)} "
+        f"(default: {OPTION_DEFAULTS['message']})",
     )
     p.add_argument(
         "--rate-hz",
         type=float_above(0.0, allow_inf=True),
-        default=20.0,
+        default=None,
         metavar="HZ",
-        help="injected frames per second, > 0 (flood on socketcan: sent by the kernel's "
-        "broadcast manager at this rate; 'inf' for a Python loop as fast as the bus takes)",
+        help="bad-crc, repeat-counter, flood: injected frames per second, > 0 (flood on "
+        "socketcan: sent by the kernel's broadcast manager at this rate; 'inf' for a Python "
+        f"loop as fast as the bus takes) (default: {OPTION_DEFAULTS['rate_hz']})",
     )
     p.add_argument(
         "--start",
@@ -109,24 +154,26 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--delay-s",
         type=float_above(0.0),
-        default=0.5,
+        default=None,
         metavar="S",
-        help="delay: how late frames come again, s (finite, > 0)",
+        help="delay: how late frames come again, s (finite, > 0) (default: "
+        f"{OPTION_DEFAULTS['delay_s']})",
     )
     p.add_argument(
         "--offset",
         type=float,
-        default=-3.0,
+        default=None,
         metavar="MPS",
-        help="spoof: added to every speed, m/s (finite, |offset| <= 50)",
+        help="spoof: added to every speed, m/s (finite, |offset| <= 50) (default: "
+        f"{OPTION_DEFAULTS['offset']})",
     )
     p.add_argument(
         "--torque-offset",
         type=float,
-        default=1000.0,
+        default=None,
         metavar="NM",
         help="spoof: added to every torque it rewrites (POWERTRAIN_STATUS, TORQUE_REQUEST), "
-        "N·m (finite, |offset| <= 5000)",
+        f"N·m (finite, |offset| <= 5000) (default: {OPTION_DEFAULTS['torque_offset']})",
     )
     p.add_argument(
         "--targets",
@@ -140,23 +187,26 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--record-s",
         type=float_above(0.0),
-        default=10.0,
+        default=None,
         metavar="S",
-        help="replay: seconds of frames to record before sending them again (finite, > 0)",
+        help="replay: seconds of frames to record before sending them again (finite, > 0) "
+        f"(default: {OPTION_DEFAULTS['record_s']})",
     )
     p.add_argument(
         "--copies",
         type=int_at_least(1),
-        default=3,
+        default=None,
         metavar="N",
-        help="spoof: frames sent behind each genuine one (3: three times the sensors' rate)",
+        help="spoof: frames sent behind each genuine one (3: three times the sensors' rate) "
+        f"(default: {OPTION_DEFAULTS['copies']})",
     )
     p.add_argument(
         "--ramp-s",
         type=float_at_least(0.0),
-        default=3.0,
+        default=None,
         metavar="S",
-        help="spoof: the offset is reached over this long (0: at once), s",
+        help="spoof: the offset is reached over this long (0: at once), s (default: "
+        f"{OPTION_DEFAULTS['ramp_s']})",
     )
     p.add_argument(
         "--secured",
@@ -374,6 +424,7 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
         go.set()
 
+    _kind_options(args)
     if not (math.isfinite(args.offset) and abs(args.offset) <= 50.0):
         raise UsageError(f"--offset: expected a finite speed within ±50 m/s, got {args.offset}")
     if not (math.isfinite(args.torque_offset) and abs(args.torque_offset) <= 5000.0):

@@ -110,6 +110,14 @@ BAD_INPUTS = [
     ([*ATTACK, "--duration", "0"], "--duration"),
     ([*ATTACK, "--delay-s", "inf"], "--delay-s"),
     ([*ATTACK, "--delay-s", "0"], "--delay-s"),
+    # an option the kind does not act on would be ignored: refused, naming it
+    ([*ATTACK, "--delay-s", "2"], "--delay-s: acts on --kind delay only, not on --kind bad-crc"),
+    ([*ATTACK, "--targets", "GNSS_SPEED"], "--targets: acts on --kind spoof / replay only"),
+    ([*ATTACK, "--secured"], "--secured: acts on --kind spoof / delay only"),
+    ([*ATTACK, "--offset", "-3"], "--offset: acts on --kind spoof only"),
+    (["attack", "--kind", "flood", "--message", "GNSS_SPEED"], "--message: acts on --kind"),
+    (["attack", "--kind", "spoof", "--rate-hz", "5"], "--rate-hz: acts on --kind bad-crc"),
+    (["attack", "--kind", "replay", "--copies", "2"], "--copies: acts on --kind spoof only"),
 ]
 
 
