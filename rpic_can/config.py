@@ -105,6 +105,18 @@ class BusConfig(Section):
             )
         return value
 
+    @model_validator(mode="after")
+    def _a_network_interface_name(self) -> BusConfig:
+        # Linux's IFNAMSIZ is 16 with the terminating NUL: a longer name can never be opened.
+        if self.interface == "socketcan" and (
+            len(self.channel) > 15 or any(c in self.channel for c in "/ \t\n")
+        ):
+            raise ValueError(
+                f"channel: {self.channel!r} is not a Linux network interface name (at most 15 "
+                "characters, no '/' or whitespace)"
+            )
+        return self
+
 
 class LoopConfig(Section):
     """Timing of the service loop."""

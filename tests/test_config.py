@@ -68,6 +68,8 @@ def test_example_config_passes_and_matches_the_defaults() -> None:
         ),
         ({"bus": {"interface": "sockcan"}}, "bus.interface", "unknown python-can interface"),
         ({"bus": {"channel": ""}}, "bus.channel", "at least 1 character"),
+        ({"bus": {"channel": "can0-of-the-trailer"}}, "bus", "not a Linux network interface"),
+        ({"bus": {"channel": "can/0"}}, "bus", "no '/' or whitespace"),
         # strict types: never coerced
         ({"loop": {"rate_hz": "100"}}, "loop.rate_hz", "valid number"),
         ({"sensors": {"FL": {"enabled": "yes"}}}, "sensors.FL.enabled", "valid boolean"),
