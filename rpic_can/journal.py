@@ -669,6 +669,11 @@ def read_journal(paths: Path | str | Sequence[Path | str]) -> Journal:
     if not files:
         raise JournalError("no journal file given")
     resolved = tuple(Path(p) for p in files)
+    seen: dict[Path, Path] = {}
+    for path in resolved:
+        same = seen.setdefault(path.resolve(), path)
+        if same is not path:
+            raise JournalError(f"{path}: given twice (as {same} too); give each file once")
     headers = tuple(_read_header(p) for p in resolved)
     first = headers[0]
     for i in range(1, len(resolved)):
@@ -950,7 +955,9 @@ def _parse_tick(obj: Mapping[str, Any], where: str) -> TickEntry:
     trusted_mask = _get(obj, "trusted_mask", int, where)
     overruns = _get(obj, "overruns", int, where)
     if trusted_mask < 0 or overruns < 0:
-        raise JournalError(f"{where}: trusted_mask and overruns are >= 0")
+        raise JournalError(
+            f"{where}: trusted_mask and overruns are >= 0, got {trusted_mask} and {overruns}"
+        )
     return TickEntry(
         k=k,
         now_s=now_s,

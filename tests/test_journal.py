@@ -308,6 +308,8 @@ def test_rotation_keeps_one_older_segment_and_each_file_has_a_header(tmp_path: P
     assert [t.k for t in both] == ks and not both.from_start
     with pytest.raises(JournalError, match="oldest first"):
         read_journal([path, rotated_path(path)])
+    with pytest.raises(JournalError, match=r"given twice \(as .*j\.jsonl too\); give each"):
+        read_journal([path, tmp_path / "." / "j.jsonl"])
 
 
 def test_a_write_error_is_logged_once_and_turns_the_journal_off(
