@@ -32,6 +32,7 @@ __all__ = [
     "commands",
     "float_above",
     "float_at_least",
+    "folder_path",
     "int_at_least",
     "main",
     "open_bus",
@@ -128,6 +129,14 @@ def float_at_least(minimum: float) -> Callable[[str], float]:
         return value
 
     return parse
+
+
+def folder_path(text: str) -> Path:
+    """An argparse ``type=`` for an output folder: a path, not an empty text (which would
+    silently be the current directory)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"must name a folder, got {text!r}")
+    return Path(text)
 
 
 def output_dir(path: Path, option: str = "--out") -> Path:

@@ -5,11 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
-from pathlib import Path
 
 from tqdm import tqdm
 
-from sim.cli import HelpFormatter, UsageError, int_at_least, output_dir
+from sim.cli import HelpFormatter, UsageError, folder_path, int_at_least, output_dir
 from sim.methods import METHOD_NAMES
 from sim.montecarlo import FAMILIES, MC_ATTACKS, run_monte_carlo, write_results
 from sim.runner import MAX_STEPS
@@ -52,7 +51,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--runs", type=int_at_least(1), default=200, metavar="R", help="seeds per cell (0..R-1)"
     )
     p.add_argument(
-        "--out", type=Path, required=True, metavar="DIR", help="output directory (created)"
+        "--out", type=folder_path, required=True, metavar="DIR", help="output directory (created)"
     )
     p.add_argument(
         "--steps",

@@ -7,10 +7,9 @@ import importlib.util
 import json
 import math
 import sys
-from pathlib import Path
 
 from sim.attacks import ATTACK_KINDS, AttackKind
-from sim.cli import HelpFormatter, UsageError, int_at_least, output_dir
+from sim.cli import HelpFormatter, UsageError, folder_path, int_at_least, output_dir
 from sim.methods import METHOD_NAMES
 from sim.metrics import compute_metrics
 from sim.runner import MAX_STEPS, simulate, write_csv
@@ -64,7 +63,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help=f"steps to simulate, 1..{MAX_STEPS}; default: the scenario's length",
     )
     p.add_argument(
-        "--out", type=Path, required=True, metavar="DIR", help="output directory (created)"
+        "--out", type=folder_path, required=True, metavar="DIR", help="output directory (created)"
     )
     p.add_argument("--rrd", action="store_true", help="also write DIR/recording.rrd (rerun)")
     p.set_defaults(func=run)

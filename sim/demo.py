@@ -152,7 +152,7 @@ def demo_options(
     *,
     attacks: Sequence[str | SensorAttack] = (),
     seed: int = 0,
-    out_dir: Path = DEFAULT_OUT,
+    out_dir: Path | str = DEFAULT_OUT,
     record: bool = True,
     figure: bool = True,
     journal: Path | None = None,
@@ -196,6 +196,8 @@ def demo_options(
         problem = journal_path_problem(journal)
         if problem is not None:
             raise DemoOptionError(f"--journal: {problem}")
+    if not str(out_dir).strip():  # Path("") would be the current directory
+        raise DemoOptionError(f"--out: must name a folder, got {str(out_dir)!r}")
     options = DemoOptions(duration, Path(out_dir), parsed, seed, record, figure, journal)
     targets = [p for p in (options.rrd_path, options.png_path) if p is not None]
     if journal is not None:

@@ -57,8 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument(
         "--out",
-        type=Path,
-        default=Path("out/demo"),
+        type=str,
+        default="out/demo",
         metavar="FOLDER",
         help="output folder, created if missing (default: %(default)s)",
     )

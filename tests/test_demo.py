@@ -238,6 +238,17 @@ def test_a_wrong_option_exits_2_with_one_message_naming_it(
     assert not out_dir.exists()  # refused before anything was driven or written
 
 
+def test_an_empty_output_folder_is_refused_not_taken_for_the_current_one(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    rc = main(["demo", "--duration", "0.3", "--no-rrd", "--out", ""])
+    out, err = capsys.readouterr()
+    assert rc == 2 and out == ""
+    assert err.strip() == "rpic-can demo: --out: must name a folder, got ''", err
+    assert list(tmp_path.iterdir()) == []  # nothing written into the current directory
+
+
 def test_an_existing_file_as_the_output_folder_is_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -108,6 +108,8 @@ BAD_INPUTS = [
     ([*ATTACK, "--start", "-1"], "--start"),
     ([*ATTACK, "--duration", "nan"], "--duration"),
     ([*ATTACK, "--duration", "0"], "--duration"),
+    (["run", "cruise-attack", "--out", ""], "--out"),
+    (["monte-carlo", "--out", " "], "--out"),
     ([*ATTACK, "--delay-s", "inf"], "--delay-s"),
     ([*ATTACK, "--delay-s", "0"], "--delay-s"),
     # an option the kind does not act on would be ignored: refused, naming it
