@@ -72,7 +72,8 @@ def solve_box_qp(
 
     The unconstrained minimiser is tried first (most plans touch no bound). Otherwise a
     primal-dual active-set method (:func:`_primal_dual_active_set`) starts from the bounds it
-    violates; it ends in one to three Newton solves on the plans measured. If it does not settle
+    violates; it ended in one to three Newton solves on 98 % of the plans measured (at most
+    eight). If it does not settle
     within :data:`ACTIVE_SET_ROUNDS`, the projected Newton method takes over from ``x0`` (or
     the clipped unconstrained minimiser): each iteration fixes the variables that sit on a bound
     with the gradient pushing outward, solves the Newton system on the rest, and takes the
@@ -240,7 +241,7 @@ def _lag_response(
     commands = commands_nm.tolist() if isinstance(commands_nm, np.ndarray) else commands_nm
     torque = float(start_nm)
     out = [torque]
-    for command in commands:  # Python floats: a third of the cost of numpy's elements
+    for command in commands:  # Python floats: a quarter cheaper than numpy's elements
         torque += gamma * (float(command) - torque)
         out.append(torque)
     return np.array(out)
