@@ -108,12 +108,16 @@ class BusConfig(Section):
     @model_validator(mode="after")
     def _a_network_interface_name(self) -> BusConfig:
         # Linux's IFNAMSIZ is 16 with the terminating NUL: a longer name can never be opened.
+        name = self.channel
         if self.interface == "socketcan" and (
-            len(self.channel) > 15 or any(c in self.channel for c in "/ \t\n")
+            len(name.encode()) > 15
+            or name in (".", "..")
+            or any(c in name for c in "/:")
+            or any(c.isspace() for c in name)
         ):
             raise ValueError(
-                f"channel: {self.channel!r} is not a Linux network interface name (at most 15 "
-                "characters, no '/' or whitespace)"
+                f"channel: {name!r} is not a Linux network interface name (at most 15 bytes, "
+                "no '/', ':' or whitespace, not '.' or '..')"
             )
         return self
 
@@ -389,6 +393,17 @@ class JournalConfig(Section):
     )
 
     _a_file = field_validator("path", mode="before")(names_a_file)
+
+    @field_validator("path")
+    @classmethod
+    def _written_plain(cls, value: Path | None) -> Path | None:
+        if value is not None and value.name.endswith(".gz"):
+            raise ValueError(
+                f"the journal is written as plain text, not gzip: name it without .gz, got "
+                f"{str(value)!r} (a rotated file can be compressed afterwards: replay reads "
+                ".jsonl.gz)"
+            )
+        return value
 
 
 class ServiceConfig(Section):

@@ -381,6 +381,7 @@ class JournalWriter:
         )
         self._active = False
         self._failed = False
+        self._fell_behind = False
         self._file: Any = None
         self._size = 0
         self._segment = 0
@@ -403,6 +404,12 @@ class JournalWriter:
     def failed(self) -> bool:
         """Whether an I/O error turned the journal off."""
         return self._failed
+
+    @property
+    def whole(self) -> bool:
+        """Whether every record taken so far was written: no I/O error, and the writer never
+        fell behind (the journal then stops early, with an ``end`` record saying so)."""
+        return not (self._failed or self._fell_behind)
 
     def open(self) -> bool:
         """Open the file and start the writer thread; on an I/O error log it and return False.
@@ -441,6 +448,7 @@ class JournalWriter:
             return
         behind = self._worker.pending
         self._active = False
+        self._fell_behind = True
         ticks = self._taken - 1  # this record is not written
         overruns = self._last_k - ticks if ticks else 0  # k = ticks before + overruns
         self._worker.put(EndEntry("journal writer fell behind", ticks, overruns), force=True)
@@ -538,16 +546,26 @@ def journal_path_problem(path: Path) -> str | None:
     for candidate in (path, rotated_path(path)):
         if candidate.is_dir():
             return f"{candidate} is a directory, not a journal file"
-        if (
-            candidate.is_file()
-            and candidate.stat().st_size > 0
-            and not looks_like_journal(candidate)
-        ):
+        if candidate.exists() and not candidate.is_file():
+            return f"{candidate} is not a regular file (a device, a pipe, a socket)"
+        if candidate.is_file() and not _written_like_a_journal(candidate):
             return (
                 f"{candidate} exists and is not a journal (it does not start with a JSON "
                 "object); it is left alone: name another file, or remove it"
             )
     return None
+
+
+def _written_like_a_journal(path: Path) -> bool:
+    """Whether a file at a journal's path may be taken for one of its own: empty, starting
+    like a journal, or starting with zero bytes (what a power cut can leave of a file whose
+    data was not yet on disk)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(64)
+    except OSError:
+        return False
+    return not head.strip(b"\x00") or head.lstrip().startswith(b"{")
 
 
 def _move_aside(path: Path) -> None:
@@ -581,6 +599,7 @@ class Journal:
     def __init__(self, paths: tuple[Path, ...], headers: tuple[JournalHeader, ...]) -> None:
         self.paths = paths
         self.header = headers[0]
+        self._last_header = headers[-1]
         self.final: FinalEntry | None = None
         self.end: EndEntry | None = None
         self.warnings: list[str] = []
@@ -621,7 +640,7 @@ class Journal:
         if self.end is None:
             last_path = self.paths[-1]
             newer = last_path.with_name(last_path.name.removesuffix(".1"))
-            if last_path.name.endswith(".1") and newer.is_file():
+            if last_path.name.endswith(".1") and _same_run(newer, self._last_header):
                 why = (
                     f"it is a rotated segment, and its run may continue in {newer} (give "
                     f"{last_path} {newer}, oldest first)"
@@ -688,6 +707,16 @@ def read_journal(paths: Path | str | Sequence[Path | str]) -> Journal:
                 f"(segment {headers[i - 1].segment}); give the files oldest first"
             )
     return Journal(resolved, headers)
+
+
+def _same_run(path: Path, header: JournalHeader) -> bool:
+    """Whether ``path`` is the next segment of ``header``'s run (False if it is not a
+    journal at all): a ``PATH.1`` beside it was rotated, not left by a run that was killed."""
+    try:
+        other = _read_header(path)
+    except JournalError:
+        return False
+    return other.run_id == header.run_id and other.segment == header.segment + 1
 
 
 def _open(path: Path) -> Any:

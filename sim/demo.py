@@ -168,10 +168,7 @@ def demo_options(
         )
     tick_s = ServiceConfig().loop.tick_s  # the demo's daemon runs the default loop
     if duration < tick_s:
-        raise DemoOptionError(
-            f"--duration: {duration:g} s is shorter than one tick ({tick_s:g} s): nothing "
-            "would be driven"
-        )
+        raise DemoOptionError(f"--duration: {duration:g} s is shorter than one tick ({tick_s:g} s)")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise DemoOptionError(f"--seed: must be an integer >= 0, got {seed!r}")
     parsed = tuple(a if isinstance(a, SensorAttack) else parse_attack(a) for a in attacks)
@@ -386,7 +383,7 @@ class Demo:
         summary = summarise(recorder, service, o, png, self.stopped_by, figure_error)
         journal_path, journal_error = None, None
         if o.journal is not None:
-            if service.journal is None or service.journal.failed:
+            if service.journal is None or not service.journal.whole:
                 journal_error = f"{o.journal} was not written whole (the log above says why)"
             else:
                 journal_path = o.journal

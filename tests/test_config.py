@@ -69,7 +69,10 @@ def test_example_config_passes_and_matches_the_defaults() -> None:
         ({"bus": {"interface": "sockcan"}}, "bus.interface", "unknown python-can interface"),
         ({"bus": {"channel": ""}}, "bus.channel", "at least 1 character"),
         ({"bus": {"channel": "can0-of-the-trailer"}}, "bus", "not a Linux network interface"),
-        ({"bus": {"channel": "can/0"}}, "bus", "no '/' or whitespace"),
+        ({"bus": {"channel": "can/0"}}, "bus", "not a Linux network interface"),
+        ({"bus": {"channel": "can:0"}}, "bus", "not a Linux network interface"),
+        ({"bus": {"channel": ".."}}, "bus", "not a Linux network interface"),
+        ({"bus": {"channel": "cän0-äöü-ßß"}}, "bus", "at most 15 bytes"),  # 11 characters
         # strict types: never coerced
         ({"loop": {"rate_hz": "100"}}, "loop.rate_hz", "valid number"),
         ({"sensors": {"FL": {"enabled": "yes"}}}, "sensors.FL.enabled", "valid boolean"),
@@ -93,6 +96,7 @@ def test_example_config_passes_and_matches_the_defaults() -> None:
         ({"security": {"state_path": "state/.."}}, "security.state_path", "must name a file"),
         ({"security": {"key_file": ""}}, "security.key_file", "must name a file"),
         ({"telemetry": {"save_path": ""}}, "telemetry.save_path", "must name a file"),
+        ({"journal": {"path": "/var/lib/j.jsonl.gz"}}, "journal.path", "plain text, not gzip"),
         (
             {
                 "journal": {"path": "/var/lib/x/a.json"},

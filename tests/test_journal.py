@@ -7,7 +7,9 @@ import gzip
 import json
 import logging
 import math
+import os
 import signal
+import stat
 import subprocess
 import sys
 import threading
@@ -287,6 +289,39 @@ def test_an_empty_file_or_nothing_at_the_journal_path_is_fine(tmp_path: Path) ->
     assert journal_path_problem(tmp_path / "empty.jsonl") is None
     (tmp_path / "old.jsonl").write_text(PREVIOUS_RUN)
     assert journal_path_problem(tmp_path / "old.jsonl") is None
+    # what a power cut can leave of a journal whose data was not on disk yet: still its own
+    (tmp_path / "zeros.jsonl").write_bytes(bytes(4096))
+    assert journal_path_problem(tmp_path / "zeros.jsonl") is None
+
+
+def test_a_pipe_or_a_device_at_the_journal_path_is_never_renamed(tmp_path: Path) -> None:
+    fifo = tmp_path / "j.jsonl"
+    os.mkfifo(fifo)
+    why = journal_path_problem(fifo)
+    assert why == f"{fifo} is not a regular file (a device, a pipe, a socket)", why
+    writer = JournalWriter(fifo, header(), max_bytes=1 << 20)
+    assert not writer.open() and writer.failed and not writer.whole
+    writer.close(reason="stopped", ticks=0, overruns=0)
+    assert stat.S_ISFIFO(fifo.stat().st_mode) and not rotated_path(fifo).exists()
+    assert journal_path_problem(Path("/dev/null")) is not None
+
+
+def test_a_killed_runs_file_beside_a_new_run_is_not_called_rotated(tmp_path: Path) -> None:
+    """PATH.1 without an end record beside a PATH of another run: the daemon was killed and
+    restarted (docs/systemd.md), so the warning says a crash, not a rotation."""
+    path = tmp_path / "j.jsonl"
+    killed = JournalWriter(path, header(), max_bytes=1 << 20, flush_interval_s=0.01)
+    assert killed.open()
+    killed.tick(tick_entry(0))
+    time.sleep(0.2)  # written, never closed: SIGKILL
+    killed._worker.discard()
+    restarted = JournalWriter(path, header(run_id="another-run"), max_bytes=1 << 20)
+    assert restarted.open()  # the killed run's file goes to PATH.1
+    restarted.close(reason="stopped", ticks=0, overruns=0)
+    journal = read_journal(rotated_path(path))
+    list(journal)
+    [warning] = [w for w in journal.warnings if "no end record" in w]
+    assert "the daemon did not close the journal" in warning and "rotated" not in warning
 
 
 def test_rotation_keeps_one_older_segment_and_each_file_has_a_header(tmp_path: Path) -> None:
@@ -529,7 +564,8 @@ def test_a_gzipped_journal_reads_as_the_plain_one_and_cut_short_keeps_its_lines(
 
 def test_a_rotated_segment_read_alone_says_where_its_run_goes_on(drive: Drive) -> None:
     """PATH.1 alone has no end record because it was rotated, not because the daemon died: the
-    warning says so while PATH is beside it, and says a crash when it is not."""
+    warning says so while the next segment of its run is beside it (a killed run's file beside
+    a new run's: the next test)."""
     journal = read_journal(drive.rotated)
     list(journal)
     [warning] = [w for w in journal.warnings if "no end record" in w]

@@ -365,7 +365,7 @@ def bad_inputs(d: Path, journal: Path) -> list[tuple[list[str | Path], str]]:
             [write(d / "v1.jsonl", json.dumps({**header, "version": 1}) + "\n")],
             "line 1: version: a version-1 journal (written by rpic_can",
         ),
-        ([journal, journal], "does not follow"),
+        ([journal, journal], "given twice"),
         ([journal, write(d / "x.log", FRAMES[0] + "\n")], "give one bus log"),
         ([journal, "--config", d / "missing.toml"], "--config: invalid configuration"),
         ([journal, "--config", d], "is a directory, not a TOML file"),
