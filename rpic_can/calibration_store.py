@@ -11,6 +11,7 @@ says so).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from pathlib import Path
@@ -50,11 +51,16 @@ def save_state(path: Path, state: dict[str, Any]) -> None:
     """
     tmp = path.with_name(f".{path.name}.tmp")
     data = json.dumps(state, indent=1, sort_keys=True) + "\n"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError:
+        with contextlib.suppress(OSError):  # a save that failed leaves nothing behind
+            tmp.unlink()
+        raise
 
 
 def move_aside(path: Path) -> Path | None:

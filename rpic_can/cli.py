@@ -18,6 +18,7 @@ exit 141 (128 + SIGPIPE, what a shell reports for ``cat`` or ``seq`` in its plac
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import logging
@@ -187,7 +188,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration < config.loop.tick_s:
         print(
             f"--duration: {args.duration:g} s is shorter than one tick ({config.loop.tick_s:g} s "
-            f"at loop.rate_hz {config.loop.rate_hz:g}): nothing would run",
+            f"at loop.rate_hz {config.loop.rate_hz:g})",
             file=sys.stderr,
         )
         return EXIT_USAGE
@@ -343,15 +344,31 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                 # A file is written beside itself and renamed over the old one only when whole:
                 # a replay that fails half-way leaves the previous --out as it was. (A device or
                 # a pipe is written as it goes.)
-                written = partial or target
                 try:
-                    fh = written.open("w", encoding="utf-8", newline="")
+                    fh = (partial or target).open("w", encoding="utf-8", newline="")
+                except PermissionError:
+                    # A file one may write in a folder one may not: written in place, as before.
+                    partial = None
+                    try:
+                        fh = target.open("w", encoding="utf-8", newline="")
+                    except OSError as error:
+                        print(f"--out: cannot write {target}: {error.strerror}", file=sys.stderr)
+                        return EXIT_USAGE
                 except OSError as error:
-                    print(f"--out: cannot write {written}: {error.strerror}", file=sys.stderr)
+                    print(f"--out: cannot write {partial}: {error.strerror}", file=sys.stderr)
                     return EXIT_USAGE
-                with fh:
-                    _write_ticks(replay, rows, fh, "jsonl" if out.suffix == ".jsonl" else "csv")
+                try:
+                    with fh:
+                        _write_ticks(replay, rows, fh, "jsonl" if out.suffix == ".jsonl" else "csv")
+                except OSError:
+                    if partial is not None:  # a full disk: the partial ticks are not kept
+                        with contextlib.suppress(OSError):
+                            partial.unlink()
+                    raise
                 if partial is not None:
+                    if target.exists():  # the new file takes the old one's permissions
+                        with contextlib.suppress(OSError):
+                            os.chmod(partial, target.stat().st_mode & 0o7777)
                     os.replace(partial, target)
             elif to_stdout:
                 _write_ticks(replay, rows, sys.stdout, "csv")
@@ -373,7 +390,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         return broken_pipe
     except OSError as error:
         what = f"--out: cannot write {out}" if out is not None else "replay"
-        print(f"{what}: {error.strerror or error}", file=sys.stderr)
+        kept = f" (a previous {out.name} is unchanged)" if out and partial is not None else ""
+        print(f"{what}: {error.strerror or error}{kept}", file=sys.stderr)
         return EXIT_FAILURE
     except KeyboardInterrupt:
         print(

@@ -360,11 +360,17 @@ def preflight(config: ServiceConfig) -> list[str]:
         why = journal_path_problem(config.journal.path) or file_path_problem(config.journal.path)
         if why is not None:
             warnings.append(f"journal: {why}; run goes on without it")
-    for setting, state_path in (
-        ("compensation.state_path", config.compensation.state_path),
-        ("security.state_path", config.security.state_path),
-    ):
-        if state_path is not None:
+    kept = (
+        ("compensation.state_path", config.compensation.state_path, config.compensation.enabled),
+        # (a bad freshness state file is already said, with what run would do about it)
+        ("security.state_path", config.security.state_path, config.security.mode != "none"),
+    )
+    for setting, state_path, used in kept:
+        if (
+            state_path is not None
+            and used
+            and not (setting.startswith("security") and state_warning is not None)
+        ):
             why = file_path_problem(state_path)
             if why is not None:
                 warnings.append(f"{setting}: {why}; run goes on without keeping that state")

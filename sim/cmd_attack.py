@@ -88,7 +88,8 @@ def _kind_options(args: argparse.Namespace) -> None:
     """Refuse a kind-specific option given with a kind it does not act on; fill the defaults
     of those not given (UsageError naming the option)."""
     for dest, kinds in OPTION_KINDS.items():
-        given = getattr(args, dest) not in (None, False)
+        value = getattr(args, dest)
+        given = value is not None and value is not False  # (0.0 == False: compare by identity)
         if given and args.kind not in kinds:
             option = "--" + dest.replace("_", "-")
             raise UsageError(

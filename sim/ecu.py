@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import math
+import numbers
 import threading
 import time
 import tomllib
@@ -90,8 +91,14 @@ def _check_number(
     ``at_least`` when given; None allowed when ``optional``. ValueError naming ``name``."""
     if value is None and optional:
         return
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ValueError(f"{name}: must be a finite number, got {value!r}")
+    try:
+        finite = math.isfinite(value)
+    except OverflowError:  # an integer beyond any float
+        finite = False
+    if not finite:
+        raise ValueError(f"{name}: must be a finite number, got {value!r:.40}")
     if at_least is not None and value < at_least:
         raise ValueError(f"{name}: must be >= {at_least:g}, got {value!r}")
 
@@ -157,7 +164,7 @@ class DriverEvent:
         _check_number("brake_s", self.brake_s, at_least=0.0)
         _check_number("accel_s", self.accel_s, at_least=0.0)
         _check_number("grade_percent", self.grade_percent, optional=True)
-        _check_number("extra_load_kg", self.extra_load_kg, optional=True, at_least=0.0)
+        _check_number("extra_load_kg", self.extra_load_kg, optional=True)  # < 0: unloaded
         _check_number("driver_speed_mps", self.driver_speed_mps, optional=True, at_least=0.0)
         _check_ramp_s("grade_ramp_s", self.grade_ramp_s, "grade_percent", self.grade_percent)
         k = self.curvature_per_m
@@ -186,6 +193,13 @@ class DriverScript:
     def __post_init__(self) -> None:
         _check_number("initial_speed_mps", self.initial_speed_mps, at_least=0.0)
         _check_number("press_s", self.press_s, at_least=0.0)
+        for event in self.events:
+            load = event.extra_load_kg
+            if load is not None and not self.vehicle.mass_kg + load > 0.0:
+                raise ValueError(
+                    f"extra_load_kg: {load:g} kg at {event.time_s:g} s would leave the "
+                    f"{self.vehicle.mass_kg:g} kg vehicle no mass"
+                )
         times = [e.time_s for e in self.events]
         if times != sorted(times):
             raise ValueError("events: must be in time order")
@@ -704,7 +718,10 @@ def script_from_dict(data: dict[str, Any], source: str = "<dict>") -> DriverScri
             vehicle = VehicleParams(**data.get("vehicle", {}))
         except (TypeError, ValueError) as error:
             raise ValueError(f"vehicle: {error}") from None
-        events = tuple(_event(n, e) for n, e in enumerate(data.get("event", []), start=1))
+        tables = data.get("event", [])
+        if isinstance(tables, dict):
+            raise ValueError("event: write each event as [[event]] (an array of tables)")
+        events = tuple(_event(n, e) for n, e in enumerate(tables, start=1))
         table = data.get("sensors", {})
         if not isinstance(table, dict):
             raise ValueError(f"sensors: must be a table, got {table!r}")

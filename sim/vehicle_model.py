@@ -18,6 +18,7 @@ Pure and clock-free: :meth:`LongitudinalVehicle.advance` integrates by a given s
 from __future__ import annotations
 
 import math
+import numbers
 from collections import deque
 from dataclasses import dataclass, fields, replace
 
@@ -61,7 +62,7 @@ class VehicleParams:
     def __post_init__(self) -> None:
         for f in fields(self):  # every field is a number: a string or a bool is never coerced
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
                 raise ValueError(f"{f.name}: must be a number, got {value!r}")
         positive = ("mass_kg", "wheel_radius_m", "air_density_kgpm3")
         for name in positive:

@@ -159,6 +159,7 @@ def test_a_state_path_that_is_a_directory_is_never_moved(
     assert not (tmp_path / "state.bad").exists()
     assert "is a directory, not a state file" in caplog.text and "left in place" in caplog.text
     assert "cannot be saved" in caplog.text
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["state"]  # no .state.tmp left behind
 
 
 def test_a_journal_replays_from_the_calibration_it_started_with(tmp_path: Path) -> None:

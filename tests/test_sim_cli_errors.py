@@ -117,6 +117,7 @@ BAD_INPUTS = [
     ([*ATTACK, "--targets", "GNSS_SPEED"], "--targets: acts on --kind spoof / replay only"),
     ([*ATTACK, "--secured"], "--secured: acts on --kind spoof / delay only"),
     ([*ATTACK, "--offset", "-3"], "--offset: acts on --kind spoof only"),
+    ([*ATTACK, "--ramp-s", "0"], "--ramp-s: acts on --kind spoof only"),  # 0.0 is given too
     (["attack", "--kind", "flood", "--message", "GNSS_SPEED"], "--message: acts on --kind"),
     (["attack", "--kind", "spoof", "--rate-hz", "5"], "--rate-hz: acts on --kind bad-crc"),
     (["attack", "--kind", "replay", "--copies", "2"], "--copies: acts on --kind spoof only"),

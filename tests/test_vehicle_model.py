@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
 import pytest
 
 from sim.ecu import DriverEvent, DriverScript, VehicleEcu, script_from_dict
@@ -318,7 +319,9 @@ def test_scripts_from_toml_take_the_grade_ramp() -> None:
         ({"event": [{"time_s": 1, "set_speed_mps": "fast"}]}, "set_speed_mps: must be a finite"),
         ({"event": [{"time_s": 1, "set_speed_mps": float("nan")}]}, "set_speed_mps: must be a"),
         ({"event": [{"time_s": 1, "brake_s": float("nan")}]}, "brake_s: must be a finite"),
-        ({"event": [{"time_s": 1, "extra_load_kg": -1e9}]}, "extra_load_kg: must be >= 0"),
+        ({"event": [{"time_s": 1, "extra_load_kg": -1e9}]}, "would leave the 1500 kg vehicle"),
+        ({"event": {"time_s": 1}}, "event: write each event as [[event]]"),
+        ({"initial_speed_mps": 10**400}, "initial_speed_mps: must be a finite number"),
         ({"event": [{"time_s": 1, "speed": 3}]}, "event 1: "),
         ({"event": [1.0]}, "event 1: must be a table"),
         ({"vehicle": {"mass_kg": "heavy"}}, "vehicle: mass_kg: must be a number, got 'heavy'"),
@@ -333,3 +336,9 @@ def test_a_driver_script_refuses_what_it_would_have_misread(
         script_from_dict(document, "s.toml")
     assert str(info.value).startswith("s.toml: invalid driver script: "), info.value
     assert says in str(info.value), info.value
+
+
+def test_a_driver_script_still_takes_an_unloading_and_numpy_numbers() -> None:
+    script = script_from_dict({"event": [{"time_s": 1, "extra_load_kg": -200}]})
+    assert script.events[0].extra_load_kg == -200  # cargo dropped below the base mass
+    assert DriverEvent(np.int64(3), set_speed_mps=np.float32(20.0)).time_s == 3
