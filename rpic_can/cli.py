@@ -355,7 +355,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                         print(f"--out: cannot write {target}: {error.strerror}", file=sys.stderr)
                         return EXIT_USAGE
                 except OSError as error:
-                    print(f"--out: cannot write {partial}: {error.strerror}", file=sys.stderr)
+                    written = partial or target
+                    print(f"--out: cannot write {written}: {error.strerror}", file=sys.stderr)
                     return EXIT_USAGE
                 try:
                     with fh:

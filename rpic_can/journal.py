@@ -622,6 +622,20 @@ class Journal:
                 if isinstance(record, TickEntry):
                     if last is not None and record.k <= last.k:
                         raise JournalError(f"{where}: k={record.k} does not follow k={last.k}")
+                    # k counts the deadlines, run or skipped (an overrun): a jump the overrun
+                    # count does not account for is a tick missing from the file.
+                    skipped = record.overruns - last.overruns if last is not None else 0
+                    if last is not None and record.k - last.k != 1 + skipped:
+                        missing = record.k - last.k - 1 - skipped
+                        what = (
+                            f"{missing} tick record(s) missing"
+                            if missing > 0
+                            else "more overruns than deadlines between them"
+                        )
+                        raise JournalError(
+                            f"{where}: k={record.k} follows k={last.k} with {skipped} overruns "
+                            f"between: {what} (the file was cut or edited, or pieced together)"
+                        )
                     if last is not None and record.now_s < last.now_s:
                         raise JournalError(
                             f"{where} (k={record.k}): now_s={record.now_s!r} goes back in "

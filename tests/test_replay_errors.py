@@ -452,3 +452,17 @@ def test_a_tick_whose_decision_differs_says_so_beside_equal_request_bytes(
     replayed, logged = line.split("replayed ")[1].split("[")[1][:16], line.split("logged ")[1]
     assert replayed in logged  # the request bytes are equal
     assert "(the decision differs from the journal's" in line and "trusted mask 00000" in line
+
+
+def test_a_journal_with_a_tick_line_deleted_is_named_corrupt_not_a_mismatch(
+    journal: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """k counts every deadline (ticks run + overruns): a jump the overrun count does not
+    account for is a missing line, said at that line (it was 'the first tick that differs')."""
+    lines = journal.read_text().splitlines()
+    cut = write(tmp_path / "cut.jsonl", "\n".join(lines[:10] + lines[11:]) + "\n")
+    k_before = json.loads(lines[9])["k"]
+    rc, _, err = replay(capsys, cut, "--check")
+    assert rc == 2, err
+    assert f"{cut} line 11: k={k_before + 2} follows k={k_before} with 0 overruns" in err, err
+    assert "1 tick record(s) missing" in err and "first tick that differs" not in err
