@@ -177,6 +177,16 @@ def test_box_qp_matches_scipy_bounded_least_squares(
     not settle (forced here by allowing it no rounds)."""
     if method == "projected Newton":
         monkeypatch.setattr(planner, "ACTIVE_SET_ROUNDS", 0)
+    # Which method answered: the primal-dual one returns a result, or None to hand over.
+    answered = []
+    primal_dual = planner._primal_dual_active_set
+
+    def spy(*args: np.ndarray) -> planner.BoxQpResult | None:
+        found = primal_dual(*args)
+        answered.append(found is not None)
+        return found
+
+    monkeypatch.setattr(planner, "_primal_dual_active_set", spy)
     rng = np.random.default_rng(11)
     for trial in range(200):
         n = int(rng.integers(2, 25))
@@ -190,6 +200,11 @@ def test_box_qp_matches_scipy_bounded_least_squares(
         assert ours.converged, trial
         assert np.all(ours.x >= lo) and np.all(ours.x <= hi)
         assert cost <= float(np.sum((a @ ref.x - b) ** 2)) * (1 + 1e-9) + 1e-12, trial
+    assert len(answered) > 150  # the bounds were active on most problems
+    if method == "projected Newton":
+        assert not any(answered)  # every one was solved by the method behind
+    else:
+        assert sum(answered) >= len(answered) - 2  # the primal-dual method solved them
 
 
 def test_box_qp_methods_return_the_same_bits(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -198,7 +213,16 @@ def test_box_qp_methods_return_the_same_bits(monkeypatch: pytest.MonkeyPatch) ->
     it returns the same bits (its gain is the line search it does without: its cost is a
     benchmark's, bench_core's plan figures)."""
     rng = np.random.default_rng(5)
-    constrained = 0
+    constrained = by_primal_dual = 0
+    answered: list[bool] = []  # whether the primal-dual method answered, call by call
+    primal_dual_method = planner._primal_dual_active_set
+
+    def spy(*args: np.ndarray) -> planner.BoxQpResult | None:
+        found = primal_dual_method(*args)
+        answered.append(found is not None)
+        return found
+
+    monkeypatch.setattr(planner, "_primal_dual_active_set", spy)
     for trial in range(300):
         n = int(rng.integers(2, 25))
         a = rng.normal(size=(n + 5, n)) + np.tril(np.ones((n + 5, n)))
@@ -206,7 +230,9 @@ def test_box_qp_methods_return_the_same_bits(monkeypatch: pytest.MonkeyPatch) ->
         lo, hi = -rng.uniform(0.05, 1.0, n), rng.uniform(0.05, 1.0, n)
         h, f = a.T @ a, -(a.T @ b)
         inverse = np.linalg.inv(h)  # as the planner passes it
+        before = answered.count(True)
         primal_dual = solve_box_qp(h, f, lo, hi, inverse=inverse)
+        by_primal_dual += answered.count(True) > before
         with monkeypatch.context() as patch:
             patch.setattr(planner, "ACTIVE_SET_ROUNDS", 0)
             newton = solve_box_qp(h, f, lo, hi, inverse=inverse)
@@ -215,6 +241,9 @@ def test_box_qp_methods_return_the_same_bits(monkeypatch: pytest.MonkeyPatch) ->
         assert primal_dual.converged and newton.converged, trial
         constrained += newton.iterations > 1
     assert constrained > 250  # the bounds were active: both methods were exercised
+    # ... and the first call was the primal-dual method's answer (not the one behind it, which
+    # would compare a method with itself)
+    assert by_primal_dual >= constrained - 2, (by_primal_dual, constrained)
 
 
 def _plan(**overrides: float) -> np.ndarray:
