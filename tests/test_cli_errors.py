@@ -105,17 +105,26 @@ def test_a_bus_that_cannot_be_opened_is_one_line_not_a_traceback(tmp_path: Path)
     ), proc.stderr
 
 
-def test_a_run_shorter_than_one_tick_is_refused(tmp_path: Path) -> None:
-    config = tmp_path / "c.toml"
-    config.write_text('[bus]\ninterface = "virtual"\nchannel = "short"\n')
+def run_for(
+    config: Path, duration: str, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    """``rpic-can run --config CONFIG --duration DURATION`` in a subprocess, its output kept."""
     command = [sys.executable, "-m", "rpic_can.cli", "run", "--config", str(config)]
-    proc = subprocess.run(
-        [*command, "--duration", "1e-300"],
+    return subprocess.run(
+        [*command, "--duration", duration],
         capture_output=True,
         text=True,
         timeout=120,
         cwd=ROOT,
+        env=env,
+        check=False,
     )
+
+
+def test_a_run_shorter_than_one_tick_is_refused(tmp_path: Path) -> None:
+    config = tmp_path / "c.toml"
+    config.write_text('[bus]\ninterface = "virtual"\nchannel = "short"\n')
+    proc = run_for(config, "1e-300")
     assert proc.returncode == 2, proc.stderr
     assert "--duration: 1e-300 s is shorter than one tick (0.01 s at loop.rate_hz 100)" in (
         proc.stderr
@@ -130,16 +139,7 @@ def test_the_rerun_sdks_log_lines_carry_no_colour_codes_into_a_pipe(tmp_path: Pa
         '[bus]\ninterface = "virtual"\nchannel = "nocolour"\n'
         f'[telemetry]\nsave_path = "{tmp_path / "x.rrd"}"\nfile_footer = false\n'
     )
-    env = {k: v for k, v in os.environ.items() if k != "NO_COLOR"}
-    command = [sys.executable, "-m", "rpic_can.cli", "run", "--config", str(config)]
-    proc = subprocess.run(
-        [*command, "--duration", "0.5"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=ROOT,
-        env=env,
-    )
+    proc = run_for(config, "0.5", env={k: v for k, v in os.environ.items() if k != "NO_COLOR"})
     assert proc.returncode == 0, proc.stderr
     assert "write_footer=false" in proc.stderr  # the SDK's warning is there ...
     assert "\x1b[" not in proc.stderr, proc.stderr  # ... without escape codes

@@ -168,6 +168,34 @@ def test_torque_the_request_did_not_ask_for_is_not_learnt() -> None:
     assert after.dead_ticks == before.dead_ticks
 
 
+def random_box_problem(
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A bounded least-squares problem ``min |a x − b|²`` over ``lo <= x <= hi`` (2–24
+    variables, a well-conditioned ``a``, bounds active on most draws)."""
+    n = int(rng.integers(2, 25))
+    a = rng.normal(size=(n + 5, n)) + np.tril(np.ones((n + 5, n)))
+    b = rng.normal(scale=3.0, size=n + 5)
+    lo = -rng.uniform(0.05, 1.0, n)
+    hi = rng.uniform(0.05, 1.0, n)
+    return a, b, lo, hi
+
+
+def primal_dual_answers(monkeypatch: pytest.MonkeyPatch) -> list[bool]:
+    """Watches which method answers each constrained QP: True where the primal-dual method
+    returned a result, False where it handed over (returned None) to the one behind it."""
+    answered: list[bool] = []
+    method = planner._primal_dual_active_set
+
+    def spy(*args: np.ndarray) -> planner.BoxQpResult | None:
+        found = method(*args)
+        answered.append(found is not None)
+        return found
+
+    monkeypatch.setattr(planner, "_primal_dual_active_set", spy)
+    return answered
+
+
 @pytest.mark.parametrize("method", ["primal-dual active set", "projected Newton"])
 def test_box_qp_matches_scipy_bounded_least_squares(
     method: str, monkeypatch: pytest.MonkeyPatch
@@ -177,23 +205,10 @@ def test_box_qp_matches_scipy_bounded_least_squares(
     not settle (forced here by allowing it no rounds)."""
     if method == "projected Newton":
         monkeypatch.setattr(planner, "ACTIVE_SET_ROUNDS", 0)
-    # Which method answered: the primal-dual one returns a result, or None to hand over.
-    answered = []
-    primal_dual = planner._primal_dual_active_set
-
-    def spy(*args: np.ndarray) -> planner.BoxQpResult | None:
-        found = primal_dual(*args)
-        answered.append(found is not None)
-        return found
-
-    monkeypatch.setattr(planner, "_primal_dual_active_set", spy)
+    answered = primal_dual_answers(monkeypatch)
     rng = np.random.default_rng(11)
     for trial in range(200):
-        n = int(rng.integers(2, 25))
-        a = rng.normal(size=(n + 5, n)) + np.tril(np.ones((n + 5, n)))
-        b = rng.normal(scale=3.0, size=n + 5)
-        lo = -rng.uniform(0.05, 1.0, n)
-        hi = rng.uniform(0.05, 1.0, n)
+        a, b, lo, hi = random_box_problem(rng)
         ours = solve_box_qp(a.T @ a, -(a.T @ b), lo, hi)
         ref = lsq_linear(a, b, bounds=(lo, hi), method="bvls", tol=1e-12)
         cost = float(np.sum((a @ ours.x - b) ** 2))
@@ -214,20 +229,9 @@ def test_box_qp_methods_return_the_same_bits(monkeypatch: pytest.MonkeyPatch) ->
     benchmark's, bench_core's plan figures)."""
     rng = np.random.default_rng(5)
     constrained = by_primal_dual = 0
-    answered: list[bool] = []  # whether the primal-dual method answered, call by call
-    primal_dual_method = planner._primal_dual_active_set
-
-    def spy(*args: np.ndarray) -> planner.BoxQpResult | None:
-        found = primal_dual_method(*args)
-        answered.append(found is not None)
-        return found
-
-    monkeypatch.setattr(planner, "_primal_dual_active_set", spy)
+    answered = primal_dual_answers(monkeypatch)
     for trial in range(300):
-        n = int(rng.integers(2, 25))
-        a = rng.normal(size=(n + 5, n)) + np.tril(np.ones((n + 5, n)))
-        b = rng.normal(scale=3.0, size=n + 5)
-        lo, hi = -rng.uniform(0.05, 1.0, n), rng.uniform(0.05, 1.0, n)
+        a, b, lo, hi = random_box_problem(rng)
         h, f = a.T @ a, -(a.T @ b)
         inverse = np.linalg.inv(h)  # as the planner passes it
         before = answered.count(True)
